@@ -1,0 +1,340 @@
+"""rosbag2-compatible MCAP bag writer that works without a ROS installation.
+
+A bag is a directory ``<bag_dir>/`` holding ``<basename>_0.mcap`` (MCAP,
+profile ``ros2``, schemas ``ros2msg``, messages ``cdr``) and
+``metadata.yaml`` (rosbag2 metadata version 9, storage ``mcap``).
+
+Memory is bounded: messages go through the ``mcap`` writer's chunk builder
+(at most ``chunk_size`` bytes plus its message index); only small per-chunk
+index entries accumulate.  Every ``flush_interval_s`` of wall time the open
+chunk is closed, written and ``fsync``'d, and ``metadata.yaml`` is refreshed,
+so a killed recorder loses at most that interval.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
+from mcap_ros2._dynamic import serialize_dynamic
+
+from .definitions import normalize_type, schema_text
+from .qos import default_qos, dump_profiles, parse_profiles
+
+ROSBAG2_METADATA_VERSION = 9
+_COMPRESSION = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+    "": CompressionType.NONE,
+}
+
+
+class RecordingError(RuntimeError):
+    """A bag cannot be created or written (one-line, user-facing message)."""
+
+
+def _library_id() -> str:
+    """Library string stored in the MCAP header."""
+    try:
+        from preterm_lung_sim import __version__
+    except ImportError:  # pragma: no cover
+        __version__ = "unknown"
+    return f"preterm_lung_sim/{__version__} (mcap-python)"
+
+
+def to_metadata_record(data: dict[str, Any]) -> dict[str, str]:
+    """Coerce a mapping to MCAP metadata (str values; structures as JSON)."""
+    out: dict[str, str] = {}
+    for key, value in data.items():
+        out[str(key)] = value if isinstance(value, str) else json.dumps(value, sort_keys=True)
+    return out
+
+
+class _TopicInfo:
+    """Book-keeping of one recorded topic."""
+
+    __slots__ = ("name", "msgtype", "channel_id", "profiles", "count", "encoder")
+
+    def __init__(self, name: str, msgtype: str, channel_id: int, profiles: list) -> None:
+        self.name = name
+        self.msgtype = msgtype
+        self.channel_id = channel_id
+        self.profiles = profiles
+        self.count = 0
+        self.encoder: Callable[[Any], bytes] | None = None
+
+
+class BagWriter:
+    """Write a rosbag2 MCAP bag directory.
+
+    :param bag_dir: bag directory to create (must not exist or be empty).
+    :param metadata: MCAP metadata written immediately.  A ``dict`` value
+        becomes a metadata record of that name; ``str`` values are grouped in
+        a record named ``"run"`` and also go to ``custom_data`` of metadata.yaml.
+    :param compression: ``"zstd"``, ``"lz4"`` or ``"none"`` (MCAP chunk compression).
+    :param chunk_size: uncompressed chunk size threshold in bytes.
+    :param flush_interval_s: wall-time interval of forced chunk close + fsync.
+    """
+
+    def __init__(
+        self,
+        bag_dir: str | os.PathLike,
+        metadata: dict[str, str | dict] | None = None,
+        compression: str = "zstd",
+        chunk_size: int = 1 << 20,
+        flush_interval_s: float = 1.0,
+    ) -> None:
+        if compression not in _COMPRESSION:
+            raise RecordingError(f"unknown compression {compression!r} (zstd, lz4, none)")
+        self.bag_dir = Path(bag_dir)
+        self.compression = "" if compression == "none" else compression
+        self.flush_interval_s = float(flush_interval_s)
+        self.mcap_path = self.bag_dir / f"{self.bag_dir.name or 'bag'}_0.mcap"
+        self._topics: dict[str, _TopicInfo] = {}
+        self._schemas: dict[str, int] = {}
+        self._custom_data: dict[str, str] = {}
+        self._start_ns: int | None = None
+        self._end_ns: int | None = None
+        self._count = 0
+        self._closed = False
+        self._closing = False
+        self._stream = self._create_file()
+        self._writer = McapWriter(
+            self._stream, chunk_size=chunk_size, compression=_COMPRESSION[compression]
+        )
+        self._guard(lambda: self._writer.start(profile="ros2", library=_library_id()))
+        self._last_flush = time.monotonic()
+        for name, value in (metadata or {}).items():
+            if isinstance(value, dict):
+                self.add_metadata(name, value)
+            else:
+                self._custom_data[str(name)] = str(value)
+        if self._custom_data:
+            self.add_metadata("run", dict(self._custom_data))
+        self.flush()
+
+    # ------------------------------------------------------------------ setup
+    def _create_file(self):
+        """Create the bag directory and the MCAP file, failing early and clearly."""
+        try:
+            if self.bag_dir.exists():
+                if not self.bag_dir.is_dir():
+                    raise RecordingError(f"bag path exists and is not a directory: {self.bag_dir}")
+                if any(self.bag_dir.iterdir()):
+                    raise RecordingError(f"bag directory already exists and is not empty: {self.bag_dir}")
+            self.bag_dir.mkdir(parents=True, exist_ok=True)
+            return open(self.mcap_path, "xb")
+        except RecordingError:
+            raise
+        except OSError as exc:
+            raise RecordingError(f"cannot create bag {self.bag_dir}: {exc.strerror or exc}") from None
+
+    def _guard(self, action: Callable[[], Any]) -> Any:
+        """Run a write action, turning I/O failures (e.g. disk full) into RecordingError."""
+        try:
+            return action()
+        except OSError as exc:
+            raise RecordingError(f"cannot write bag {self.mcap_path}: {exc.strerror or exc}") from None
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- topics
+    @property
+    def topics(self) -> dict[str, str]:
+        """Registered topics: name -> type."""
+        return {name: info.msgtype for name, info in self._topics.items()}
+
+    def _schema_id(self, msgtype: str) -> int:
+        """Register (once) the ros2msg schema of ``msgtype``."""
+        if msgtype not in self._schemas:
+            text = schema_text(msgtype).encode()
+            self._schemas[msgtype] = self._guard(
+                lambda: self._writer.register_schema(msgtype, SchemaEncoding.ROS2, text)
+            )
+        return self._schemas[msgtype]
+
+    def add_topic(
+        self, topic: str, msgtype: str, qos_profile: str | list | None = None
+    ) -> None:
+        """Register a topic.  ``qos_profile``: offered profiles (YAML string or list).
+
+        ``None`` uses the patient's publisher defaults (see :mod:`.qos`).
+        Registering the same topic again with the same type is a no-op.
+        """
+        self._check_open()
+        msgtype = normalize_type(msgtype)
+        if topic in self._topics:
+            if self._topics[topic].msgtype != msgtype:
+                raise RecordingError(f"topic {topic} already registered as {self._topics[topic].msgtype}")
+            return
+        profiles = parse_profiles(qos_profile) if qos_profile else default_qos(topic)
+        schema_id = self._schema_id(msgtype)
+        meta = {"offered_qos_profiles": dump_profiles(profiles)}
+        channel_id = self._guard(
+            lambda: self._writer.register_channel(topic, MessageEncoding.CDR, schema_id, meta)
+        )
+        self._topics[topic] = _TopicInfo(topic, msgtype, channel_id, profiles)
+
+    def _info(self, topic: str) -> _TopicInfo:
+        """Topic info, auto-registering well-known patient topics."""
+        info = self._topics.get(topic)
+        if info is None:
+            from .definitions import TOPIC_TYPES
+
+            if topic not in TOPIC_TYPES:
+                raise RecordingError(f"topic {topic} was not registered with add_topic()")
+            self.add_topic(topic, TOPIC_TYPES[topic])
+            info = self._topics[topic]
+        return info
+
+    # --------------------------------------------------------------- messages
+    def write_serialized(
+        self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int | None = None
+    ) -> None:
+        """Write one CDR-serialised message (log time = simulated time, ns)."""
+        self._check_open()
+        info = self._info(topic)
+        log_time_ns = int(log_time_ns)
+        publish = log_time_ns if publish_time_ns is None else int(publish_time_ns)
+        self._guard(
+            lambda: self._writer.add_message(
+                info.channel_id, log_time_ns, bytes(data), publish, info.count
+            )
+        )
+        info.count += 1
+        self._count += 1
+        if self._start_ns is None or log_time_ns < self._start_ns:
+            self._start_ns = log_time_ns
+        if self._end_ns is None or log_time_ns > self._end_ns:
+            self._end_ns = log_time_ns
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+
+    def encode(self, topic: str, msg: Any) -> bytes:
+        """CDR-encode a dict (or attribute object) for ``topic`` with its schema."""
+        info = self._info(topic)
+        if info.encoder is None:
+            encoders = serialize_dynamic(info.msgtype, schema_text(info.msgtype))
+            info.encoder = encoders[info.msgtype]
+        return info.encoder(msg)
+
+    def write_dict(
+        self, topic: str, log_time_ns: int, msg: dict, publish_time_ns: int | None = None
+    ) -> None:
+        """Encode ``msg`` (a dict of fields, nested dicts allowed) to CDR and write it."""
+        self.write_serialized(topic, log_time_ns, self.encode(topic, msg), publish_time_ns)
+
+    def add_metadata(self, name: str, data: dict[str, Any]) -> None:
+        """Write an MCAP metadata record (values coerced to str, structures as JSON)."""
+        self._check_open()
+        record = to_metadata_record(data)
+        self._guard(lambda: self._writer.add_metadata(name, record))
+
+    # -------------------------------------------------------------- lifecycle
+    def _check_open(self) -> None:
+        if self._closed or self._closing:
+            raise RecordingError(f"bag {self.bag_dir} is closed")
+
+    def flush(self) -> None:
+        """Close the open chunk, flush and fsync the file, refresh metadata.yaml."""
+        if self._closed:
+            return
+        self._guard(self._writer.flush)
+        self._guard(lambda: os.fsync(self._stream.fileno()))
+        self._write_metadata_yaml()
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        """Finish the MCAP file (summary + footer) and write metadata.yaml.
+
+        Idempotent; safe to call from a ``finally`` after a signal.
+        """
+        if self._closed or self._closing:
+            return
+        self._closing = True
+        try:
+            self._guard(self._writer.finish)
+            self._guard(self._stream.flush)
+            self._guard(lambda: os.fsync(self._stream.fileno()))
+        finally:
+            self._closed = True
+            try:
+                self._stream.close()
+            except OSError:
+                pass
+            self._write_metadata_yaml()
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` has run."""
+        return self._closed
+
+    @property
+    def message_count(self) -> int:
+        """Messages written so far."""
+        return self._count
+
+    # --------------------------------------------------------- metadata.yaml
+    def metadata_dict(self) -> dict[str, Any]:
+        """The rosbag2 ``metadata.yaml`` content (version 9)."""
+        start = self._start_ns or 0
+        duration = (self._end_ns - start) if self._end_ns is not None else 0
+        topics = [
+            {
+                "topic_metadata": {
+                    "name": info.name,
+                    "type": info.msgtype,
+                    "serialization_format": "cdr",
+                    "offered_qos_profiles": info.profiles,
+                    "type_description_hash": "",
+                },
+                "message_count": info.count,
+            }
+            for info in self._topics.values()
+        ]
+        return {
+            "rosbag2_bagfile_information": {
+                "version": ROSBAG2_METADATA_VERSION,
+                "storage_identifier": "mcap",
+                "duration": {"nanoseconds": duration},
+                "starting_time": {"nanoseconds_since_epoch": start},
+                "message_count": self._count,
+                "topics_with_message_count": topics,
+                "compression_format": "",
+                "compression_mode": "",
+                "relative_file_paths": [self.mcap_path.name],
+                "files": [
+                    {
+                        "path": self.mcap_path.name,
+                        "starting_time": {"nanoseconds_since_epoch": start},
+                        "duration": {"nanoseconds": duration},
+                        "message_count": self._count,
+                    }
+                ],
+                "custom_data": dict(self._custom_data) or None,
+                "ros_distro": os.environ.get("ROS_DISTRO", "jazzy"),
+            }
+        }
+
+    def _write_metadata_yaml(self) -> None:
+        """Atomically (re)write metadata.yaml."""
+        target = self.bag_dir / "metadata.yaml"
+        tmp = self.bag_dir / ".metadata.yaml.tmp"
+        text = yaml.safe_dump(self.metadata_dict(), default_flow_style=False, sort_keys=False)
+        try:
+            tmp.write_text(text, encoding="utf-8")
+            os.replace(tmp, target)
+        except OSError as exc:
+            raise RecordingError(f"cannot write {target}: {exc.strerror or exc}") from None
