@@ -1,0 +1,180 @@
+"""Figures of a recorded run (matplotlib, Agg backend, PNG).
+
+``make_plots(result, bag, out_dir)`` writes, as far as the data allow:
+
+* ``fig2_pv_curves.png``   tidal V_A-P_el loops of the last breaths (+ static curves
+  if the bag metadata record ``static_curves`` holds JSON arrays
+  ``p_cmh2o``, ``v_a_ml``, ``v_cw_ml``);
+* ``fig3_waveforms.png``   V_A, flow, P_A, P_l,dyn, P_pl of the first and last 5 breaths;
+* ``fig4_volumes.png``     EELV (left axis) and V_T (right axis) vs time;
+* ``fig5_compliance.png``  dynamic C_L and V_T vs time with CPAP event lines.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .analysis import AnalysisResult  # noqa: E402
+
+DPI = 120
+_WAVE_ROWS = (
+    ("v_a_ml", "V_A [ml]"),
+    ("flow_ml_s", "Flow [ml/s]"),
+    ("p_a_cmh2o", "P_A [cmH2O]"),
+    ("p_ldyn_cmh2o", "P_l,dyn [cmH2O]"),
+    ("p_pl_cmh2o", "P_pl [cmH2O]"),
+)
+
+
+def _static_curves(metadata: dict[str, dict[str, str]]) -> dict[str, np.ndarray]:
+    """Arrays of the ``static_curves`` metadata record (values JSON), if any."""
+    record: Any = metadata.get("static_curves")
+    if record is None:
+        for rec in metadata.values():
+            if "static_curves" in rec:
+                record = rec["static_curves"]
+                break
+    if record is None:
+        return {}
+    try:
+        if isinstance(record, str):
+            record = json.loads(record)
+        data = {k: json.loads(v) if isinstance(v, str) else v for k, v in record.items()}
+        return {k: np.asarray(v, dtype=float) for k, v in data.items() if isinstance(v, list)}
+    except (ValueError, TypeError, AttributeError):
+        return {}
+
+
+def _title(result: AnalysisResult, text: str) -> str:
+    scenario = result.metadata.get("run", {}).get("scenario") or result.metadata.get(
+        "scenario", {}
+    ).get("name")
+    return f"{text} — {scenario}" if scenario else text
+
+
+def plot_pv(result: AnalysisResult, path: Path) -> Path | None:
+    """Figure 2: static PV curves and the tidal loops of the last breaths."""
+    curves = _static_curves(result.metadata)
+    wave = result.waveforms_last
+    if not wave and "p_cmh2o" not in curves:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 5.5))
+    p = curves.get("p_cmh2o")
+    if p is not None:
+        for key, label, style in (("v_a_ml", "static V_A(P_el)", "k-"), ("v_cw_ml", "static V_cw(P_cw)", "k--")):
+            if key in curves and len(curves[key]) == len(p):
+                ax.plot(p, curves[key], style, lw=1.5, label=label)
+    if wave:
+        for index in np.unique(wave["breath_index"]):
+            sel = wave["breath_index"] == index
+            ax.plot(wave["p_el_cmh2o"][sel], wave["v_a_ml"][sel], lw=1.2, label=f"breath {int(index)}")
+    ax.set_xlabel("Elastic recoil pressure P_el [cmH2O]")
+    ax.set_ylabel("Alveolar volume V_A [ml]")
+    ax.set_title(_title(result, "Pressure–volume curves (tidal loops of the last breaths)"))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    return _save(fig, path)
+
+
+def plot_waveforms(result: AnalysisResult, path: Path) -> Path | None:
+    """Figure 3: five breaths after the start and before the end, side by side."""
+    first, last = result.waveforms_first, result.waveforms_last
+    if not first:
+        return None
+    fig, axes = plt.subplots(len(_WAVE_ROWS), 2, figsize=(11, 10), sharex="col")
+    for col, (wave, label) in enumerate(((first, "first 5 breaths"), (last, "last 5 breaths"))):
+        for row, (key, ylabel) in enumerate(_WAVE_ROWS):
+            ax = axes[row, col]
+            if wave:
+                ax.plot(wave["t_s"] - wave["t_s"][0], wave[key], lw=1.0)
+            ax.grid(alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(ylabel)
+        start = wave["t_s"][0] / 3600.0 if wave else 0.0
+        axes[0, col].set_title(f"{label} (from t = {start:.3f} h)")
+        axes[-1, col].set_xlabel("Time within window [s]")
+    fig.suptitle(_title(result, "Respiratory waveforms"))
+    return _save(fig, path)
+
+
+def plot_volumes(result: AnalysisResult, path: Path) -> Path | None:
+    """Figure 4: EELV (left) and V_T (right) vs time in hours."""
+    if result.breaths == 0:
+        return None
+    hours = result.hours()
+    fig, ax = plt.subplots(figsize=(9, 5))
+    ax.plot(hours, result.series["eelv_ml"], color="tab:blue", lw=1.2, label="EELV")
+    ax.set_xlabel("Time [h]")
+    ax.set_ylabel("End-expiratory lung volume EELV [ml]", color="tab:blue")
+    ax2 = ax.twinx()
+    ax2.plot(hours, result.series["tidal_volume_ml"], color="tab:red", lw=1.0, label="V_T")
+    ax2.set_ylabel("Tidal volume V_T [ml]", color="tab:red")
+    _mark_ttf(ax, result)
+    ax.set_title(_title(result, "Lung volumes"))
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_compliance(result: AnalysisResult, path: Path) -> Path | None:
+    """Figure 5: dynamic lung compliance and V_T vs hours with CPAP events."""
+    if result.breaths == 0:
+        return None
+    hours = result.hours()
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    ax1.plot(hours, result.series["c_l_ml_cmh2o"], color="tab:green", lw=1.2)
+    ax1.set_ylabel("Dynamic lung compliance C_L [ml/cmH2O]")
+    ax2.plot(hours, result.series["tidal_volume_ml"], color="tab:red", lw=1.0)
+    ax2.set_ylabel("Tidal volume V_T [ml]")
+    ax2.set_xlabel("Time [h]")
+    for event in result.events:
+        if event.kind != "cpap":
+            continue
+        for ax in (ax1, ax2):
+            ax.axvline(event.time_s / 3600.0, color="0.4", ls="--", lw=0.8)
+        ax1.annotate(f"CPAP {event.value:g}", (event.time_s / 3600.0, 1.0), xycoords=("data", "axes fraction"),
+                     fontsize=7, rotation=90, va="top", ha="right")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        _mark_ttf(ax, result)
+    ax1.set_title(_title(result, "Dynamic compliance and tidal volume"))
+    return _save(fig, path)
+
+
+def _mark_ttf(ax: Any, result: AnalysisResult) -> None:
+    if result.ttf_hours is not None:
+        ax.axvline(result.ttf_hours, color="k", lw=1.2)
+        ax.annotate(f"TTF {result.ttf_hours:.2f} h", (result.ttf_hours, 0.02),
+                    xycoords=("data", "axes fraction"), fontsize=8, ha="left")
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def make_plots(result: AnalysisResult, bag: Any, out_dir: str | Path) -> list[Path]:
+    """Write all figures the data allow into ``out_dir``; return the PNG paths.
+
+    ``bag`` is accepted for API symmetry (the result already carries the waveforms).
+    """
+    del bag
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    makers = (
+        (plot_pv, "fig2_pv_curves.png"),
+        (plot_waveforms, "fig3_waveforms.png"),
+        (plot_volumes, "fig4_volumes.png"),
+        (plot_compliance, "fig5_compliance.png"),
+    )
+    written = [maker(result, out / name) for maker, name in makers]
+    return [p for p in written if p is not None]
