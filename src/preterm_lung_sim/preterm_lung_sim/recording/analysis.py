@@ -86,7 +86,7 @@ class AnalysisResult:
     @property
     def breaths(self) -> int:
         """Number of breaths in the series."""
-        return int(len(self.series.get("breath_index", ())))
+        return len(self.series.get("breath_index", ()))
 
     def hours(self) -> np.ndarray:
         """Breath end times in hours."""

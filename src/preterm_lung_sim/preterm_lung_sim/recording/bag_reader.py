@@ -12,9 +12,10 @@ from __future__ import annotations
 import io
 import struct
 import zlib
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Iterable, Iterator
+from typing import Any, BinaryIO
 
 import yaml
 from mcap.data_stream import ReadDataStream
@@ -138,7 +139,7 @@ class Bag:
             if summary is None:
                 return False
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        except Exception:  # no footer / summary: fall back to a sequential scan
+        except Exception:  # noqa: BLE001  (no footer / summary: fall back to a sequential scan)
             return False
         self.profile, self.library = header.profile, header.library
         self._schemas = dict(summary.schemas)
@@ -189,7 +190,7 @@ class Bag:
             scan.truncated = True
             if scan.header is None:
                 raise BagError(f"corrupt MCAP header: {self.path}") from None
-        except Exception as exc:  # zstd errors and similar from broken data
+        except Exception as exc:  # noqa: BLE001  (zstd errors etc. from broken data)
             scan.truncated = True
             if scan.header is None:
                 raise BagError(f"corrupt MCAP header: {self.path} ({exc})") from None
@@ -237,8 +238,7 @@ class Bag:
                 if wanted is None or channel_id in wanted:
                     out.append((channel_id, log_time, data[start + 22 : end]))
             else:
-                for item in self._plain_record(opcode, data[start:end], scan, wanted):
-                    out.append(item)
+                out.extend(self._plain_record(opcode, data[start:end], scan, wanted))
         yield from out  # a chunk is yielded only once it parsed completely
 
     # --------------------------------------------------------- validation
@@ -257,7 +257,7 @@ class Bag:
                 raise BagError(f"foreign schema on topic {channel.topic}: {self.path}")
             try:
                 factory.decoder_for(channel.message_encoding, schema)
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001  (parser raises assorted types)
                 raise BagError(f"unparsable schema {schema.name} on {channel.topic}: {exc}") from None
         self._factory = factory
 

@@ -16,8 +16,9 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Self
 
 import yaml
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -61,7 +62,7 @@ def to_metadata_record(data: dict[str, Any]) -> dict[str, str]:
 class _TopicInfo:
     """Book-keeping of one recorded topic."""
 
-    __slots__ = ("name", "msgtype", "channel_id", "profiles", "count", "encoder")
+    __slots__ = ("channel_id", "count", "encoder", "msgtype", "name", "profiles")
 
     def __init__(self, name: str, msgtype: str, channel_id: int, profiles: list) -> None:
         self.name = name
@@ -144,7 +145,7 @@ class BagWriter:
         except OSError as exc:
             raise RecordingError(f"cannot write bag {self.mcap_path}: {exc.strerror or exc}") from None
 
-    def __enter__(self) -> BagWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

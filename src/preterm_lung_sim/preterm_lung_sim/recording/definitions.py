@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 import re
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 SEPARATOR = "=" * 80
@@ -131,8 +131,7 @@ TOPIC_TYPES: dict[str, str] = {
 COMMAND_TOPICS: frozenset[str] = frozenset({"/cpap_pressure", "/larynx_resistance"})
 
 _PRIMITIVES = frozenset(
-    "bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 "
-    "int64 uint64 string wstring".split()
+    ["bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "string", "wstring"]
 )
 
 
@@ -172,7 +171,7 @@ def _candidate_dirs(package: str) -> list[Path]:
     return dirs
 
 
-@lru_cache(maxsize=None)
+@cache
 def message_text(msgtype: str) -> str:
     """Return the ``.msg`` text of one type (no dependencies)."""
     msgtype = normalize_type(msgtype)
@@ -222,7 +221,7 @@ def dependencies(msgtype: str) -> list[str]:
     return order
 
 
-@lru_cache(maxsize=None)
+@cache
 def schema_text(msgtype: str) -> str:
     """Full concatenated ``ros2msg`` definition of ``msgtype`` as rosbag2 writes it."""
     msgtype = normalize_type(msgtype)

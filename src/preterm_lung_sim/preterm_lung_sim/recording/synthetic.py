@@ -123,8 +123,8 @@ def _cpap_at(t: float, schedule: tuple[tuple[float, float], ...]) -> float:
 def _fill(writer: BagWriter, duration_s: float, rate_hz: float, period_s: float, breaths: bool,
           floats: bool, clock: bool, commands: bool, schedule: tuple[tuple[float, float], ...],
           decline: float) -> None:
-    n = int(round(duration_s * rate_hz))
-    dt_ns = int(round(NS / rate_hz))
+    n = round(duration_s * rate_hz)
+    dt_ns = round(NS / rate_hz)
     cpap_prev = None
     for i in range(n):
         ns = i * dt_ns
