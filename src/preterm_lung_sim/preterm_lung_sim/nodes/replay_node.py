@@ -1,0 +1,157 @@
+"""``replay_node`` / ``preterm-lung replay``: republish a recorded bag (like ``ros2 bag play``).
+
+Serialised messages are published unchanged with their recorded QoS; timing
+follows the recorded log time scaled by ``rate`` and is scheduled against a
+monotonic start instant (no drift accumulation).  ``/clock`` is replayed from
+the recording, or synthesised from the log times (at most 100 Hz) when it
+was not recorded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+from preterm_lung_sim.recording.bag_reader import BagError, open_bag
+from preterm_lung_sim.recording.definitions import CLOCK
+
+CLOCK_PERIOD_NS = 10_000_000  # synthesised /clock at most 100 Hz
+
+
+class _Replayer:
+    """Publishers for one bag plus the timing loop."""
+
+    def __init__(self, node: Any, bag: Any, topics: Iterable[str] | None) -> None:
+        from preterm_lung_sim.recording.ros_types import dict_to_profile, message_class
+
+        self.node, self.bag = node, bag
+        wanted = set(topics) if topics else None
+        self.topics = [t for t in bag.topics if wanted is None or t in wanted]
+        qos = bag.qos_profiles
+        self.publishers: dict[str, Any] = {}
+        for topic in self.topics:
+            try:
+                cls = message_class(bag.topics[topic])
+            except (ImportError, AttributeError):
+                node.get_logger().warning(f"cannot import {bag.topics[topic]}; skipping {topic}")
+                continue
+            profiles = qos.get(topic) or [None]
+            self.publishers[topic] = node.create_publisher(cls, topic, dict_to_profile(profiles[0], topic))
+        self.has_clock = "/clock" in self.publishers
+        self.clock_pub = None if self.has_clock else self._clock_publisher()
+        self._last_clock_ns: int | None = None
+
+    def _clock_publisher(self) -> Any:
+        from preterm_lung_sim.recording.ros_types import message_class, subscription_qos
+
+        return self.node.create_publisher(message_class(CLOCK), "/clock", subscription_qos("/clock"))
+
+    def _publish_clock(self, log_ns: int) -> None:
+        if self.clock_pub is None:
+            return
+        if self._last_clock_ns is not None and 0 <= log_ns - self._last_clock_ns < CLOCK_PERIOD_NS:
+            return
+        msg = self.clock_pub.msg_type()
+        msg.clock.sec, msg.clock.nanosec = divmod(int(log_ns), 1_000_000_000)
+        self.clock_pub.publish(msg)
+        self._last_clock_ns = log_ns
+
+    def play_once(self, rate: float) -> int:
+        """Publish all selected messages once; return the number published."""
+        start = time.monotonic()
+        t0: int | None = None
+        count = 0
+        self._last_clock_ns = None
+        for topic, _msgtype, log_ns, data in self.bag.raw_messages(list(self.publishers)):
+            if t0 is None:
+                t0 = log_ns
+            _sleep_until(start + (log_ns - t0) * 1e-9 / rate)
+            self._publish_clock(log_ns)
+            self.publishers[topic].publish(data)
+            count += 1
+        return count
+
+
+def _sleep_until(deadline: float) -> None:
+    """Sleep until ``deadline`` (monotonic seconds); coarse sleep then a short spin."""
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return
+        time.sleep(remaining if remaining < 0.002 else remaining - 0.001)
+
+
+def replay(
+    bag_path: str,
+    rate: float = 1.0,
+    loop: bool = False,
+    topics: Sequence[str] | None = None,
+    node: Any = None,
+) -> int:
+    """Replay ``bag_path``; return the number of messages published.
+
+    Initialises rclpy (and creates a ``replay_node``) unless ``node`` is given.
+    Raises :class:`BagError` for unusable bags, ``ValueError`` for ``rate <= 0``.
+    """
+    if rate <= 0:
+        raise ValueError("rate must be > 0")
+    bag = open_bag(bag_path)
+    import rclpy
+
+    owns = node is None
+    if owns:
+        if not rclpy.ok():
+            rclpy.init()
+        node = rclpy.create_node("replay_node")
+    total = 0
+    try:
+        player = _Replayer(node, bag, topics)
+        time.sleep(0.5)  # let subscribers discover the publishers
+        while True:
+            total += player.play_once(rate)
+            if not loop:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if owns:
+            node.destroy_node()
+            rclpy.try_shutdown()
+    return total
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Argument parser of ``preterm-lung replay``."""
+    parser = argparse.ArgumentParser(prog="preterm-lung replay", description="Replay a recorded bag.")
+    parser.add_argument("bag", help="bag directory or .mcap file")
+    parser.add_argument("--rate", type=float, default=1.0, help="playback rate factor (default 1.0)")
+    parser.add_argument("--loop", action="store_true", help="replay until interrupted")
+    parser.add_argument("--topics", nargs="+", default=None, help="only these topics")
+    return parser
+
+
+def replay_cli(argv: Sequence[str] | None = None) -> int:
+    """``preterm-lung replay BAG [--rate X] [--loop] [--topics ...]``; returns an exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        count = replay(args.bag, rate=args.rate, loop=args.loop, topics=args.topics)
+    except (BagError, ValueError) as exc:
+        print(f"replay: {exc}", file=sys.stderr)
+        return 2
+    print(f"replayed {count} messages from {args.bag}")
+    return 0
+
+
+def main(args: list[str] | None = None) -> int:
+    """ROS entry point (``ros2 run preterm_lung_sim replay_node BAG ...``)."""
+    from rclpy.utilities import remove_ros_args
+
+    argv = remove_ros_args(sys.argv if args is None else args)[1:]
+    return replay_cli(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""recorder_node / replay with real rclpy (skipped without ROS)."""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", "163")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src" / "preterm_lung_sim"))
+
+rclpy = pytest.importorskip("rclpy")
+std_msgs = pytest.importorskip("std_msgs.msg")
+rosgraph_msgs = pytest.importorskip("rosgraph_msgs.msg")
+
+from preterm_lung_sim.recording.bag_reader import open_bag
+from preterm_lung_sim.recording.synthetic import write_synthetic_bag
+from rclpy.executors import SingleThreadedExecutor
+
+
+def _spin_for(executor: SingleThreadedExecutor, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.01)
+
+
+def test_record_and_replay(tmp_path: Path) -> None:
+    from preterm_lung_sim.nodes.recorder_node import RecorderNode
+    from preterm_lung_sim.nodes.replay_node import replay
+    from preterm_lung_sim.recording.ros_types import subscription_qos
+    from rclpy.parameter import Parameter
+
+    rclpy.init()
+    try:
+        recorder = RecorderNode(parameter_overrides=[
+            Parameter("record_path", value=str(tmp_path / "rec")),
+            Parameter("topics", value=["flow", "/clock", "cpap_pressure"]),
+        ])
+        pub_node = rclpy.create_node("test_pub")
+        flow = pub_node.create_publisher(std_msgs.Float64, "/flow", 10)
+        clock = pub_node.create_publisher(rosgraph_msgs.Clock, "/clock", subscription_qos("/clock"))
+        cpap = pub_node.create_publisher(std_msgs.Float64, "/cpap_pressure", subscription_qos("/cpap_pressure"))
+        ex = SingleThreadedExecutor()
+        ex.add_node(recorder)
+        ex.add_node(pub_node)
+        cpap.publish(std_msgs.Float64(data=6.0))
+        _spin_for(ex, 1.5)
+        for i in range(1, 51):
+            msg = rosgraph_msgs.Clock()
+            msg.clock.sec, msg.clock.nanosec = 10 + i // 100, (i % 100) * 10_000_000
+            clock.publish(msg)
+            _spin_for(ex, 0.005)
+            flow.publish(std_msgs.Float64(data=float(i)))
+            _spin_for(ex, 0.01)
+        _spin_for(ex, 0.5)
+        recorder.writer.close()
+        ex.shutdown()
+        recorder.destroy_node()
+
+        bag = open_bag(tmp_path / "rec")
+        assert not bag.truncated
+        flows = [(t, m.data) for _, t, m in bag.messages(["/flow"])]
+        assert len(flows) >= 45
+        for t, value in flows:  # log time = latest /clock
+            assert t == 10 * 10**9 + int(value) * 10_000_000
+        assert [m.data for _, _, m in bag.messages(["/cpap_pressure"])] == [6.0]
+        assert bag.qos_profiles["/cpap_pressure"][0]["durability"] == "transient_local"
+
+        # replay a synthetic 2 s bag at 2x, check count and timing
+        write_synthetic_bag(tmp_path / "syn", duration_s=2.0, rate_hz=50.0, floats=False,
+                            breaths=False, commands=False)
+        got: list[float] = []
+        sub_node = rclpy.create_node("test_sub")
+        sub_node.create_subscription(rosgraph_msgs.Clock, "/clock", lambda m: got.append(time.monotonic()),
+                                     subscription_qos("/clock"))
+        sub_ex = SingleThreadedExecutor()
+        sub_ex.add_node(sub_node)
+        stop = threading.Event()
+        th = threading.Thread(target=lambda: [sub_ex.spin_once(timeout_sec=0.01) for _ in iter(stop.is_set, True)])
+        th.start()
+        play_node = rclpy.create_node("replay_node_test")
+        try:
+            count = replay(str(tmp_path / "syn"), rate=2.0, node=play_node)
+            time.sleep(0.3)
+        finally:
+            stop.set()
+            th.join()
+        assert count == 200  # 100 state + 100 clock
+        assert len(got) >= 90
+        assert got[-1] - got[0] == pytest.approx(0.99, abs=0.15)
+    finally:
+        rclpy.try_shutdown()
