@@ -1,0 +1,470 @@
+"""Model parameters: dataclasses loaded from ROS 2 parameter YAML and validated.
+
+One file configures both the ROS node and the batch CLI::
+
+    /**:
+      ros__parameters:
+        chest_wall:
+          d_w_cmh2o: 0.48
+        breathing:
+          a_mus_cmh2o: 1.85
+
+Every group below is a dataclass; its fields are the parameter names
+(``chest_wall.d_w_cmh2o`` as a ROS parameter). Values keep the paper's units
+(Tables 2, 3, 6); :func:`to_internal` converts them once (see :mod:`units`).
+Derived values (VC, V_0, b_w, a_w, alpha, FRC, P_el(0)) are computed, never
+typed twice.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class ParameterError(ValueError):
+    """A parameter is unknown, malformed or outside its allowed range."""
+
+
+#: Keys that configure the ROS node, accepted (and ignored) by the core.
+NODE_PARAMETER_NAMES = frozenset(
+    {
+        "use_sim_time",
+        "real_time_factor",
+        "publish_rate_hz",
+        "chunk_s",
+        "record_path",
+        "publish_clock",
+        "start_paused",
+        "stop_on_failure",
+        "qos_overrides",
+    }
+)
+
+
+@dataclass(frozen=True)
+class Volumes:
+    """Lung volumes (Table 2)."""
+
+    tlc_ml: float = 63.0
+    rv_ml: float = 23.0
+
+
+@dataclass(frozen=True)
+class Lung:
+    """Alveolar compliance curve V_A(P_el), Eqs (10)-(12), Table 2."""
+
+    k_per_cmh2o: float = 0.07
+    beta: float = 0.01
+    gamma: float = 1.0
+    c_f_cmh2o: float = 0.1
+    d_f_cmh2o: float = 0.4
+
+
+@dataclass(frozen=True)
+class ChestWall:
+    """Softplus chest-wall curve V_cw(P_cw), Eq (9), Tables 2-3.
+
+    ``v0_ml`` and ``b_w_ml`` are 0 to mean "derive": V_0 = nu*VC + RV and
+    b_w = (V_0 - RV)/ln 2 (see docs/model.md, "V_0 and b_w").
+    """
+
+    nu: float = 0.25
+    v0_ml: float = 0.0
+    b_w_ml: float = 0.0
+    c_w_cmh2o: float = 0.0
+    d_w_cmh2o: float = 0.48
+
+
+@dataclass(frozen=True)
+class CollapsibleAirway:
+    """Collapsible airway, Eqs (6) and (8), Table 2."""
+
+    v_c_max_ml: float = 2.5
+    c_c_cmh2o: float = 4.4
+    d_c_cmh2o: float = 4.4
+    k_c_cmh2o_s_l: float = 0.1
+
+
+@dataclass(frozen=True)
+class SmallAirways:
+    """Small-airway resistance R_s(V_A), Eq (7), Table 2."""
+
+    r_s_m_cmh2o_s_l: float = 12.0
+    r_s_d_cmh2o_s_l: float = 20.0
+    k_s: float = -15.0
+
+
+@dataclass(frozen=True)
+class UpperAirway:
+    """Upper airway: inertance and Rohrer resistance, Eq (5), Tables 2-3.
+
+    ``expiratory_r_u_m_cmh2o_s_l`` is the laminar resistance during
+    expiration (flow < 0): 20 normally, 200 for laryngeal braking. The
+    turbulent coefficient during expiration is scaled by the same factor
+    (Table 3: R_u,m 20 -> 200, K_u 60 -> 600).
+    """
+
+    i_u_cmh2o_s2_l: float = 0.33
+    r_u_m_cmh2o_s_l: float = 20.0
+    k_u_cmh2o_s2_l2: float = 60.0
+    expiratory_r_u_m_cmh2o_s_l: float = 20.0
+
+
+@dataclass(frozen=True)
+class Viscoelastic:
+    """Kelvin-Voigt lung tissue, Table 2."""
+
+    c_ve_l_cmh2o: float = 0.005
+    r_ve_cmh2o_s_l: float = 20.0
+
+
+@dataclass(frozen=True)
+class Breathing:
+    """Muscle pressure Eq (13) and the breathing pattern (Computational procedures)."""
+
+    a_mus_cmh2o: float = 1.85
+    rate_br_min: float = 60.0
+    rate_mode: str = "constant"
+    target_minute_ventilation_ml_min: float = 360.0
+    rate_window_breaths: int = 60
+    apnea: bool = False
+    apnea_start_s: float = 120.0
+    apnea_duration_s: float = 20.0
+
+
+@dataclass(frozen=True)
+class Interventions:
+    """CPAP (airway-opening pressure) and its automatic trigger."""
+
+    p_ao_cmh2o: float = 0.0
+    cpap_trigger_f_rec: float = 0.0
+    cpap_pressure_cmh2o: float = 5.0
+
+
+@dataclass(frozen=True)
+class VolumeLoss:
+    """Progressive volume loss (section "Progressive volume loss").
+
+    ``rule``: ``brown_ratio`` (c_F, d_F multiplied by the Brown radius
+    proportion), ``brown_pip`` (the proportion applied to the distending
+    pressure PIP and added to c_F, d_F scaled), see docs/model.md.
+    ``gain`` scales the per-breath shift (1 = literal reading).
+    """
+
+    enabled: bool = True
+    rule: str = "brown_ratio"
+    drive: str = "ei"
+    brown_volume_ratio: float = 2.0
+    gain: float = 1.0
+    permanent_closure_fraction: float = 0.0
+    failure_volume_loss: float = 0.9
+
+
+@dataclass(frozen=True)
+class Initial:
+    """Initial conditions, Table 6. P_el(0) = P_el at FRC unless overridden."""
+
+    flow_ml_s: float = 0.0
+    v_c_ml: float = 0.0001
+    p_el_from_frc: bool = True
+    p_el_cmh2o: float = 0.954
+    p_ve_cmh2o: float = 0.0
+
+
+@dataclass(frozen=True)
+class Solver:
+    """Integrator tolerances (Rodas4, analytic Jacobian)."""
+
+    rtol: float = 1e-4
+    atol: float = 1e-6
+    max_step_s: float = 0.05
+
+
+@dataclass(frozen=True)
+class PatientParams:
+    """All parameters of one virtual patient."""
+
+    volumes: Volumes = field(default_factory=Volumes)
+    lung: Lung = field(default_factory=Lung)
+    chest_wall: ChestWall = field(default_factory=ChestWall)
+    collapsible_airway: CollapsibleAirway = field(default_factory=CollapsibleAirway)
+    small_airways: SmallAirways = field(default_factory=SmallAirways)
+    upper_airway: UpperAirway = field(default_factory=UpperAirway)
+    viscoelastic: Viscoelastic = field(default_factory=Viscoelastic)
+    breathing: Breathing = field(default_factory=Breathing)
+    interventions: Interventions = field(default_factory=Interventions)
+    volume_loss: VolumeLoss = field(default_factory=VolumeLoss)
+    initial: Initial = field(default_factory=Initial)
+    solver: Solver = field(default_factory=Solver)
+
+    # ---- derived values (never typed twice) ---------------------------------
+    @property
+    def vc_ml(self) -> float:
+        """Vital capacity VC = TLC - RV (Table 2)."""
+        return self.volumes.tlc_ml - self.volumes.rv_ml
+
+    @property
+    def v0_ml(self) -> float:
+        """Chest-wall relaxation volume V_0 = nu*VC + RV unless given."""
+        if self.chest_wall.v0_ml > 0.0:
+            return self.chest_wall.v0_ml
+        return self.chest_wall.nu * self.vc_ml + self.volumes.rv_ml
+
+    @property
+    def b_w_ml(self) -> float:
+        """b_w = (V_0 - RV)/ln 2 (Eq 9 at P_cw = 0) unless given."""
+        if self.chest_wall.b_w_ml > 0.0:
+            return self.chest_wall.b_w_ml
+        return (self.v0_ml - self.volumes.rv_ml) / math.log(2.0)
+
+    @property
+    def a_w_ml(self) -> float:
+        """a_w = RV (Table 2): the chest wall's asymptote at large negative P_cw."""
+        return self.volumes.rv_ml
+
+    @property
+    def alpha(self) -> float:
+        """alpha of Eq (12) from beta, gamma, c_F, d_F."""
+        return recruitment_alpha(
+            self.lung.beta, self.lung.gamma, self.lung.c_f_cmh2o, self.lung.d_f_cmh2o
+        )
+
+    def replace(self, **groups: Any) -> PatientParams:
+        """Copy with whole groups or ``group={field: value}`` dicts replaced."""
+        kwargs = {}
+        for name, value in groups.items():
+            current = getattr(self, name)
+            if isinstance(value, dict):
+                value = dataclasses.replace(current, **value)
+            kwargs[name] = value
+        out = dataclasses.replace(self, **kwargs)
+        validate(out)
+        return out
+
+
+def recruitment_alpha(beta: float, gamma: float, c_f: float, d_f: float) -> float:
+    """alpha = ((1 + e^{c_F/d_F}) beta - gamma) / e^{c_F/d_F}, Eq (12)."""
+    e = math.exp(c_f / d_f)
+    return ((1.0 + e) * beta - gamma) / e
+
+
+GROUPS: dict[str, type] = {f.name: f.type for f in fields(PatientParams)}  # type: ignore[misc]
+_GROUP_CLASSES = {
+    "volumes": Volumes,
+    "lung": Lung,
+    "chest_wall": ChestWall,
+    "collapsible_airway": CollapsibleAirway,
+    "small_airways": SmallAirways,
+    "upper_airway": UpperAirway,
+    "viscoelastic": Viscoelastic,
+    "breathing": Breathing,
+    "interventions": Interventions,
+    "volume_loss": VolumeLoss,
+    "initial": Initial,
+    "solver": Solver,
+}
+
+INF = math.inf
+#: (low, high, low_inclusive, high_inclusive) per numeric parameter.
+RANGES: dict[str, tuple[float, float, bool, bool]] = {
+    "volumes.tlc_ml": (0.0, 10000.0, False, True),
+    "volumes.rv_ml": (0.0, 10000.0, False, True),
+    "lung.k_per_cmh2o": (0.0, 10.0, False, True),
+    "lung.beta": (0.0, 1.0, False, False),
+    "lung.gamma": (0.0, 1.0, False, True),
+    "lung.c_f_cmh2o": (0.0, 100.0, False, True),
+    "lung.d_f_cmh2o": (0.0, 100.0, False, True),
+    "chest_wall.nu": (0.0, 1.0, False, False),
+    "chest_wall.v0_ml": (0.0, 10000.0, True, True),
+    "chest_wall.b_w_ml": (0.0, 10000.0, True, True),
+    "chest_wall.c_w_cmh2o": (-50.0, 50.0, True, True),
+    "chest_wall.d_w_cmh2o": (0.0, 100.0, False, True),
+    "collapsible_airway.v_c_max_ml": (0.0, 1000.0, False, True),
+    "collapsible_airway.c_c_cmh2o": (-100.0, 100.0, True, True),
+    "collapsible_airway.d_c_cmh2o": (0.0, 100.0, False, True),
+    "collapsible_airway.k_c_cmh2o_s_l": (0.0, 1e4, False, True),
+    "small_airways.r_s_m_cmh2o_s_l": (0.0, 1e4, True, True),
+    "small_airways.r_s_d_cmh2o_s_l": (0.0, 1e4, True, True),
+    "small_airways.k_s": (-1000.0, 0.0, True, True),
+    "upper_airway.i_u_cmh2o_s2_l": (0.0, 100.0, False, True),
+    "upper_airway.r_u_m_cmh2o_s_l": (0.0, 1e5, False, True),
+    "upper_airway.k_u_cmh2o_s2_l2": (0.0, 1e6, True, True),
+    "upper_airway.expiratory_r_u_m_cmh2o_s_l": (0.0, 1e5, False, True),
+    "viscoelastic.c_ve_l_cmh2o": (0.0, 10.0, False, True),
+    "viscoelastic.r_ve_cmh2o_s_l": (0.0, 1e5, False, True),
+    "breathing.a_mus_cmh2o": (0.0, 50.0, True, True),
+    "breathing.rate_br_min": (1.0, 300.0, True, True),
+    "breathing.target_minute_ventilation_ml_min": (1.0, 1e5, True, True),
+    "breathing.rate_window_breaths": (1, 10000, True, True),
+    "breathing.apnea_start_s": (0.0, 1e7, True, True),
+    "breathing.apnea_duration_s": (0.0, 3600.0, False, True),
+    "interventions.p_ao_cmh2o": (-5.0, 30.0, True, True),
+    "interventions.cpap_trigger_f_rec": (0.0, 1.0, True, False),
+    "interventions.cpap_pressure_cmh2o": (-5.0, 30.0, True, True),
+    "volume_loss.brown_volume_ratio": (1.0, 100.0, False, True),
+    "volume_loss.gain": (0.0, 1e4, True, True),
+    "volume_loss.permanent_closure_fraction": (0.0, 1.0, True, True),
+    "volume_loss.failure_volume_loss": (0.0, 1.0, False, False),
+    "initial.flow_ml_s": (-1e4, 1e4, True, True),
+    "initial.v_c_ml": (0.0, 1000.0, False, True),
+    "initial.p_el_cmh2o": (0.0, 100.0, False, True),
+    "initial.p_ve_cmh2o": (-100.0, 100.0, True, True),
+    "solver.rtol": (1e-14, 1e-2, True, True),
+    "solver.atol": (1e-16, 1e-2, True, True),
+    "solver.max_step_s": (1e-5, 10.0, True, True),
+}
+CHOICES: dict[str, tuple[str, ...]] = {
+    "breathing.rate_mode": ("constant", "variable"),
+    "volume_loss.rule": ("brown_ratio", "brown_pip", "brown_cf"),
+    "volume_loss.drive": ("ei", "ee"),
+}
+
+
+def describe_range(name: str) -> str:
+    """Human-readable allowed range of a numeric parameter."""
+    lo, hi, lo_inc, hi_inc = RANGES[name]
+    return f"{'[' if lo_inc else '('}{lo:g}, {hi:g}{']' if hi_inc else ')'}"
+
+
+def check_value(name: str, value: Any) -> Any:
+    """Validate one parameter value; return it coerced to the declared type."""
+    group, _, key = name.partition(".")
+    cls = _GROUP_CLASSES.get(group)
+    if cls is None or key not in {f.name for f in fields(cls)}:
+        raise ParameterError(f"unknown parameter '{name}'")
+    default = getattr(cls(), key)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be true or false")
+        return value
+    if isinstance(default, str):
+        allowed = CHOICES[name]
+        if value not in allowed:
+            raise ParameterError(
+                f"parameter '{name}' = {value!r}: must be one of {', '.join(allowed)}"
+            )
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"parameter '{name}' = {value!r}: must be a number")
+    number = float(value)
+    lo, hi, lo_inc, hi_inc = RANGES[name]
+    ok = math.isfinite(number)
+    ok = ok and (number >= lo if lo_inc else number > lo)
+    ok = ok and (number <= hi if hi_inc else number < hi)
+    if not ok:
+        raise ParameterError(
+            f"parameter '{name}' = {value!r} is outside the allowed range {describe_range(name)}"
+        )
+    if isinstance(default, int):
+        if number != int(number):
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be an integer")
+        return int(number)
+    return number
+
+
+def validate(p: PatientParams) -> None:
+    """Range-check every field and the relations between them."""
+    for gname, cls in _GROUP_CLASSES.items():
+        group = getattr(p, gname)
+        for f in fields(cls):
+            check_value(f"{gname}.{f.name}", getattr(group, f.name))
+    v = p.volumes
+    if v.rv_ml >= v.tlc_ml:
+        raise ParameterError(
+            f"parameter 'volumes.rv_ml' = {v.rv_ml:g} must be below volumes.tlc_ml = {v.tlc_ml:g}"
+        )
+    if p.chest_wall.v0_ml > 0.0 and p.chest_wall.v0_ml <= v.rv_ml:
+        raise ParameterError(
+            f"parameter 'chest_wall.v0_ml' = {p.chest_wall.v0_ml:g} must exceed volumes.rv_ml "
+            f"= {v.rv_ml:g} (or be 0 to derive nu*VC+RV)"
+        )
+    if p.lung.beta >= p.lung.gamma:
+        raise ParameterError(
+            f"parameter 'lung.beta' = {p.lung.beta:g} must be below lung.gamma = {p.lung.gamma:g}"
+        )
+    if p.initial.v_c_ml >= p.collapsible_airway.v_c_max_ml:
+        raise ParameterError(
+            f"parameter 'initial.v_c_ml' = {p.initial.v_c_ml:g} must be below "
+            f"collapsible_airway.v_c_max_ml = {p.collapsible_airway.v_c_max_ml:g}"
+        )
+
+
+def flatten(mapping: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{'a': {'b': 1}} -> {'a.b': 1} (ROS 2 parameter naming)."""
+    out: dict[str, Any] = {}
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def params_from_mapping(
+    overrides: dict[str, Any], base: PatientParams | None = None
+) -> PatientParams:
+    """Build parameters from nested or dotted overrides on top of ``base``."""
+    base = base or PatientParams()
+    per_group: dict[str, dict[str, Any]] = {}
+    for name, value in flatten(overrides).items():
+        if name in NODE_PARAMETER_NAMES:
+            continue
+        per_group.setdefault(name.partition(".")[0], {})[name.partition(".")[2]] = check_value(
+            name, value
+        )
+    return base.replace(**per_group)
+
+
+def ros_parameters(document: Any, source: str = "parameter file") -> dict[str, Any]:
+    """Extract the ``ros__parameters`` mapping from a ROS 2 parameter YAML document."""
+    if not isinstance(document, dict) or not document:
+        raise ParameterError(f"{source}: expected a ROS 2 parameter file ('/**: ros__parameters:')")
+    merged: dict[str, Any] = {}
+    for node_name, body in document.items():
+        if not isinstance(body, dict) or "ros__parameters" not in body:
+            raise ParameterError(
+                f"{source}: entry '{node_name}' has no 'ros__parameters' mapping"
+            )
+        params = body["ros__parameters"] or {}
+        if not isinstance(params, dict):
+            raise ParameterError(f"{source}: 'ros__parameters' of '{node_name}' must be a mapping")
+        merged.update(params)
+    return merged
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Read a YAML file, turning I/O and syntax problems into ParameterError."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ParameterError(f"cannot read '{path}': {exc.strerror or exc}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ParameterError(f"'{path}' is not valid YAML: {str(exc).splitlines()[0]}") from None
+
+
+def load_params(path: str | Path, base: PatientParams | None = None) -> PatientParams:
+    """Load and validate a ROS 2 parameter YAML file."""
+    mapping = ros_parameters(read_yaml(path), source=str(path))
+    mapping.pop("scenario", None)
+    try:
+        return params_from_mapping(mapping, base)
+    except ParameterError as exc:
+        raise ParameterError(f"{path}: {exc}") from None
+
+
+def to_flat_dict(p: PatientParams) -> dict[str, Any]:
+    """Every parameter as ``{'group.field': value}`` (for ROS declare_parameter)."""
+    out: dict[str, Any] = {}
+    for gname in _GROUP_CLASSES:
+        for key, value in dataclasses.asdict(getattr(p, gname)).items():
+            out[f"{gname}.{key}"] = value
+    return out
