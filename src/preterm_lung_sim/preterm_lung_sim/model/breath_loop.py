@@ -154,8 +154,11 @@ def finish_breath(p: np.ndarray, sc: np.ndarray, ls: np.ndarray, acc: np.ndarray
         p[PAO] = sc[SC_CPAP_P]
     if sc[SC_LOSS_ON] != 0.0:
         f_drive = f_rec_ei
-        if sc[SC_LOSS_DRIVE] != 0.0:
+        if sc[SC_LOSS_DRIVE] == 1.0:
             f_drive = recruited_fraction(acc[ACC_Y_MIN + 2], p[ALPHA], p[GAMMA], p[CF], p[DF])
+        elif sc[SC_LOSS_DRIVE] == 2.0:
+            p_mid = 0.5 * (acc[ACC_Y_MIN + 2] + acc[ACC_Y_MAX + 2])
+            f_drive = recruited_fraction(p_mid, p[ALPHA], p[GAMMA], p[CF], p[DF])
         c_f, d_f, gamma = shifted_recruitment(
             p[CF], p[DF], p[GAMMA], f_drive, out[M_PIP], int(sc[SC_LOSS_RULE]),
             sc[SC_BROWN_RATIO], sc[SC_GAIN], sc[SC_PERMANENT],

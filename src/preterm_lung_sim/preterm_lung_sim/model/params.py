@@ -322,7 +322,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
 CHOICES: dict[str, tuple[str, ...]] = {
     "breathing.rate_mode": ("constant", "variable"),
     "volume_loss.rule": ("brown_ratio", "brown_pip", "brown_cf"),
-    "volume_loss.drive": ("ei", "ee"),
+    "volume_loss.drive": ("ei", "ee", "mid"),
 }
 
 

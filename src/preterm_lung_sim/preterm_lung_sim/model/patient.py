@@ -55,7 +55,7 @@ def scenario_vector(p: PatientParams) -> np.ndarray:
     sc[bl.SC_CPAP_P] = iv.cpap_pressure_cmh2o
     sc[bl.SC_LOSS_ON] = 1.0 if vl.enabled else 0.0
     sc[bl.SC_LOSS_RULE] = RULES[vl.rule]
-    sc[bl.SC_LOSS_DRIVE] = 1.0 if vl.drive == "ee" else 0.0
+    sc[bl.SC_LOSS_DRIVE] = {"ei": 0.0, "ee": 1.0, "mid": 2.0}[vl.drive]
     sc[bl.SC_BROWN_RATIO] = vl.brown_volume_ratio
     sc[bl.SC_GAIN] = vl.gain
     sc[bl.SC_PERMANENT] = vl.permanent_closure_fraction

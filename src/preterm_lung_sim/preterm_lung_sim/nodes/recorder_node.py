@@ -22,6 +22,9 @@ import sys
 from typing import Any
 
 import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
 from preterm_lung_sim.recording.bag_writer import BagWriter, RecordingError
 from preterm_lung_sim.recording.definitions import CLOCK, TOPIC_TYPES
 from preterm_lung_sim.recording.ros_types import (
@@ -32,8 +35,6 @@ from preterm_lung_sim.recording.ros_types import (
     profile_to_dict,
     subscription_qos,
 )
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
 
 DEFAULT_TOPICS = [t.lstrip("/") if t not in ("/clock", "/diagnostics") else t for t in TOPIC_TYPES]
 

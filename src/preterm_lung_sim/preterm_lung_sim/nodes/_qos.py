@@ -1,0 +1,77 @@
+"""QoS profiles shared by the patient node, the CPAP controller and the tools.
+
+=====================  ===========  ===============  ============  ==========================
+topic                  reliability  durability       history       why
+=====================  ===========  ===============  ============  ==========================
+streams (``state``,    reliable     volatile         keep_last 100 a patient running faster than
+``alveolar_pressure``,                                             real time does not drop
+``pleural_pressure``,                                              samples for a subscriber
+``flow``, ``volume``)                                              that keeps up on average
+``breath``             reliable     transient_local  keep_last 1000 late joiners get the recent
+                                                                   breath history
+commands               reliable     transient_local  keep_last 1   "latched": a patient started
+(``cpap_pressure``,                                                late gets the last setting;
+``larynx_resistance``)                                             publishers AND subscribers
+                                                                   must use this profile
+``/clock``             best_effort  volatile         keep_last 1   as rclcpp ``ClockQoS`` and
+                                                                   rclpy's TimeSource subscription
+``/diagnostics``       reliable     volatile         keep_last 10  ROS default
+=====================  ===========  ===============  ============  ==========================
+
+``rosbag_profile(name)`` gives the same profiles in the rosbag2 YAML form used by
+the recording library (offered QoS stored in the bag).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+STREAM_DEPTH = 100
+BREATH_DEPTH = 1000
+
+STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+BREATH_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=BREATH_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+)
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+STREAM_TOPICS = ("alveolar_pressure", "pleural_pressure", "flow", "volume", "state")
+COMMAND_TOPICS = ("cpap_pressure", "larynx_resistance")
+
+
+def _yaml(reliability: str, durability: str, depth: int) -> dict[str, Any]:
+    """One profile in the rosbag2 metadata form."""
+    from preterm_lung_sim.recording.qos import qos_dict
+
+    return qos_dict(reliability, durability, depth)
+
+
+def rosbag_profile(topic: str) -> list[dict[str, Any]]:
+    """Offered QoS of the patient's publisher of ``topic`` (rosbag2 YAML list)."""
+    name = topic.rsplit("/", 1)[-1]
+    if name == "breath":
+        return [_yaml("reliable", "transient_local", BREATH_DEPTH)]
+    if name == "clock":
+        return [_yaml("best_effort", "volatile", 1)]
+    if name == "diagnostics":
+        return [_yaml("reliable", "volatile", 10)]
+    if name in COMMAND_TOPICS:
+        return [_yaml("reliable", "transient_local", 1)]
+    return [_yaml("reliable", "volatile", STREAM_DEPTH)]

@@ -1,0 +1,545 @@
+"""``patient`` node: the virtual preterm infant as a ROS 2 node.
+
+Simulated time advances in chunks of ``chunk_s`` (default 0.01 s = one sample)
+through :meth:`Patient.advance`; between chunks the node services its
+subscriptions and services, so a command received applies at the next chunk
+boundary (mid-breath).  With ``real_time_factor`` r > 0 the loop waits until
+the wall-clock deadline ``t0_wall + sim_elapsed / r`` (monotonic anchor,
+re-anchored on pause/resume, reset, r changes or when more than 1 s behind),
+so there is no drift over hours; r = 0 runs as fast as possible.
+
+Published (relative names; QoS in :mod:`._qos`):
+    ``alveolar_pressure``, ``pleural_pressure`` (Float64, cmH2O), ``flow``
+    (Float64, ml/s, + = inspiration), ``volume`` (Float64, ml), ``state``
+    (RespiratoryState) every sample; ``breath`` (BreathMetrics) every completed
+    breath; ``/clock`` every sample; ``/diagnostics`` at 1 Hz wall and on events
+    (OK; WARN after a rejected command, with the reason; ERROR once failure is
+    reached, with the TTF, or on solver trouble).
+Subscribed: ``cpap_pressure`` (Float64, cmH2O airway-opening pressure) and
+    ``larynx_resistance`` (Float64, cmH2O s/L expiratory R_u,m; 200 = braking).
+    Invalid commands are rejected (throttled warning + diagnostics WARN); the
+    last valid value stays in force.
+Services: ``reset`` (std_srvs/Trigger) restarts the patient at its initial
+    conditions (physiological time, breath_index restart at 0) with the current
+    parameters and the command values in force; published stamps and /clock
+    keep increasing (an offset is added).  ``pause`` (std_srvs/SetBool).
+
+Parameters: every model parameter as ``group.field`` (see
+:mod:`preterm_lung_sim.model.params`), validated at start (a clear error and
+exit code 2 on an invalid value) and at run time (rejected with the allowed
+range).  Model parameter changes at run time take effect at the next
+``reset``; ``real_time_factor``, ``publish_rate_hz``, ``chunk_s`` and
+``stop_on_failure`` take effect immediately.  ``record_path`` (start only)
+writes everything published to a rosbag2 MCAP bag.
+
+Time stamps (``header.stamp``, ``/clock``) are simulated time; ``breath``
+fields ``start_time_s`` are the patient's physiological time (since reset).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
+from std_srvs.srv import SetBool, Trigger
+
+from preterm_lung_msgs.msg import BreathMetrics, RespiratoryState
+from preterm_lung_sim.model import breath_loop as bl
+from preterm_lung_sim.model.params import (
+    CHOICES,
+    NODE_PARAMETER_NAMES,
+    RANGES,
+    ParameterError,
+    PatientParams,
+    check_value,
+    describe_range,
+    params_from_mapping,
+    to_flat_dict,
+)
+from preterm_lung_sim.model.patient import SAMPLE_COLUMNS, Patient, SolverError
+
+from . import _qos
+
+#: Node parameters: name -> (default, description).
+NODE_PARAMS: dict[str, tuple[Any, str]] = {
+    "real_time_factor": (1.0, "simulated/wall speed; 0 = as fast as possible"),
+    "publish_rate_hz": (100.0, "stream sample rate in simulated time (Hz)"),
+    "chunk_s": (0.01, "simulated seconds integrated per loop iteration"),
+    "stop_on_failure": (False, "stop integrating when the failure criterion is reached"),
+    "record_path": ("", "rosbag2 MCAP directory to record everything published ('' = off)"),
+    "publish_clock": (True, "publish simulated time on /clock"),
+    "start_paused": (False, "start paused (resume with the pause service)"),
+}
+NODE_RANGES: dict[str, tuple[float, float]] = {
+    "real_time_factor": (0.0, 1e6),
+    "publish_rate_hz": (0.01, 10000.0),
+    "chunk_s": (1e-4, 60.0),
+}
+START_ONLY = frozenset({"record_path", "publish_clock", "start_paused"})
+IGNORED_PREFIXES = ("qos_overrides.", "scenario")
+
+STREAM_COLUMNS = {
+    "alveolar_pressure": SAMPLE_COLUMNS.index("p_a_cmh2o"),
+    "pleural_pressure": SAMPLE_COLUMNS.index("p_pl_cmh2o"),
+    "flow": SAMPLE_COLUMNS.index("flow_ml_s"),
+    "volume": SAMPLE_COLUMNS.index("volume_ml"),
+}
+STATE_FIELDS = SAMPLE_COLUMNS[2:]
+BOOL_METRICS = frozenset({"apnea", "failed"})
+WARN_HOLD_S = 5.0
+MAX_LAG_S = 1.0
+WAIT_SLICE_S = 0.05
+
+
+def stamp(t_s: float) -> Time:
+    """Simulated seconds -> builtin_interfaces/Time."""
+    ns = round(t_s * 1e9)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def model_descriptor(name: str, default: Any) -> ParameterDescriptor:
+    """Descriptor of a model parameter (description + range where known)."""
+    desc = ParameterDescriptor(description=f"model parameter {name}", dynamic_typing=True)
+    if name in RANGES:
+        lo, hi, _, _ = RANGES[name]
+        desc.description += f", allowed {describe_range(name)}"
+        if isinstance(default, int) and not isinstance(default, bool):
+            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        else:
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                            to_value=float(hi), step=0.0)]
+    elif name in CHOICES:
+        desc.additional_constraints = "one of " + ", ".join(CHOICES[name])
+    return desc
+
+
+def node_descriptor(name: str) -> ParameterDescriptor:
+    """Descriptor of a node parameter."""
+    desc = ParameterDescriptor(description=NODE_PARAMS[name][1])
+    if name in NODE_RANGES:
+        lo, hi = NODE_RANGES[name]
+        desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+    if name in START_ONLY:
+        desc.read_only = True
+    return desc
+
+
+def check_node_value(name: str, value: Any) -> Any:
+    """Validate a node parameter value; return it coerced."""
+    default = NODE_PARAMS[name][0]
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be true or false")
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be a string")
+        return value
+    lo, hi = NODE_RANGES[name]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value) or not lo <= value <= hi:
+        raise ParameterError(f"parameter '{name}' = {value!r} is outside the allowed range "
+                             f"[{lo:g}, {hi:g}]")
+    return float(value)
+
+
+def is_ignored(name: str) -> bool:
+    """Parameters the node accepts but does not use itself."""
+    return name in NODE_PARAMETER_NAMES or name.startswith(IGNORED_PREFIXES)
+
+
+class PatientNode(Node):
+    """The virtual patient node (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("patient", **kwargs)
+        self.model_params = self._declare_model_parameters()
+        self._declare_node_parameters()
+        self.patient = Patient(self.model_params)
+        self._pending_model: dict[str, Any] = {}
+        self._commands = {"cpap_pressure": self.patient.p_ao_cmh2o,
+                          "larynx_resistance": self.patient.larynx_resistance_cmh2o_s_l}
+        self._offset_s = 0.0
+        self._last_stamp_s = -math.inf
+        self._paused = bool(self.get_parameter("start_paused").value)
+        self._halted: str | None = None
+        self._failure_reported = False
+        self._last_warning: tuple[float, str] | None = None
+        self._stop = False
+        self._reanchor = True
+        self._anchor_wall = 0.0
+        self._anchor_sim = 0.0
+        self._diag_wall = time.monotonic()
+        self._diag_sim = 0.0
+        self.samples_published = 0
+        self.breaths_published = 0
+        self.writer = self._open_recording()
+        self._make_interfaces()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # ------------------------------------------------------------ parameters
+    def _overrides(self) -> dict[str, Any]:
+        """Parameter overrides given on the command line / params file."""
+        overrides = getattr(self, "_parameter_overrides", {})
+        return {name: p.value for name, p in overrides.items()}
+
+    def _declare_model_parameters(self) -> PatientParams:
+        """Validate the overrides, then declare every model parameter."""
+        given = {k: v for k, v in self._overrides().items()
+                 if not is_ignored(k) and k not in NODE_PARAMS}
+        params = params_from_mapping(given)  # raises ParameterError naming the parameter
+        for name, value in to_flat_dict(params).items():
+            self.declare_parameter(name, value, model_descriptor(name, value),
+                                   ignore_override=True)
+        return params
+
+    def _declare_node_parameters(self) -> None:
+        """Declare node parameters, validating the given values."""
+        overrides = self._overrides()
+        for name, (default, _) in NODE_PARAMS.items():
+            value = check_node_value(name, overrides.get(name, default))
+            self.declare_parameter(name, value, node_descriptor(name), ignore_override=True)
+        p = self.get_parameter
+        self.rtf = float(p("real_time_factor").value)
+        self.sample_period_s = 1.0 / float(p("publish_rate_hz").value)
+        self.chunk_s = float(p("chunk_s").value)
+        self.stop_on_failure = bool(p("stop_on_failure").value)
+        self.publish_clock = bool(p("publish_clock").value)
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate run-time parameter changes; apply node ones immediately."""
+        model: dict[str, Any] = {}
+        node: dict[str, Any] = {}
+        try:
+            for prm in params:
+                if prm.name in START_ONLY:
+                    raise ParameterError(f"parameter '{prm.name}' can only be set at start")
+                if prm.name in NODE_PARAMS:
+                    node[prm.name] = check_node_value(prm.name, prm.value)
+                elif prm.name == "use_sim_time" or is_ignored(prm.name):
+                    continue
+                else:
+                    model[prm.name] = check_value(prm.name, prm.value)
+            if model:
+                merged = {**to_flat_dict(self.model_params), **self._pending_model, **model}
+                params_from_mapping(merged)  # relations between parameters
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._pending_model.update(model)
+        self._apply_node_parameters(node)
+        if model:
+            self.get_logger().info(f"model parameters {sorted(model)} apply at the next reset")
+        return SetParametersResult(successful=True)
+
+    def _apply_node_parameters(self, values: dict[str, Any]) -> None:
+        """Immediate node parameter changes."""
+        if "real_time_factor" in values:
+            self.rtf = values["real_time_factor"]
+            self._reanchor = True
+        if "publish_rate_hz" in values:
+            self.sample_period_s = 1.0 / values["publish_rate_hz"]
+        if "chunk_s" in values:
+            self.chunk_s = values["chunk_s"]
+        if "stop_on_failure" in values:
+            self.stop_on_failure = values["stop_on_failure"]
+
+    # ------------------------------------------------------------ interfaces
+    def _make_interfaces(self) -> None:
+        """Publishers, subscriptions, services."""
+        self.pub_float = {name: self.create_publisher(Float64, name, _qos.STREAM_QOS)
+                          for name in STREAM_COLUMNS}
+        self.pub_state = self.create_publisher(RespiratoryState, "state", _qos.STREAM_QOS)
+        self.pub_breath = self.create_publisher(BreathMetrics, "breath", _qos.BREATH_QOS)
+        self.pub_clock = self.create_publisher(Clock, "/clock", _qos.CLOCK_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics",
+                                              _qos.DIAGNOSTICS_QOS)
+        self.create_subscription(Float64, "cpap_pressure",
+                                 self._command_cb("cpap_pressure"), _qos.COMMAND_QOS)
+        self.create_subscription(Float64, "larynx_resistance",
+                                 self._command_cb("larynx_resistance"), _qos.COMMAND_QOS)
+        self.create_service(Trigger, "reset", self._on_reset)
+        self.create_service(SetBool, "pause", self._on_pause)
+        self._state_msg = RespiratoryState()
+        self._float_msg = Float64()
+        self._clock_msg = Clock()
+
+    def _command_cb(self, name: str) -> Callable[[Float64], None]:
+        """Subscription callback applying one command topic."""
+        def callback(msg: Float64) -> None:
+            self._apply_command(name, float(msg.data))
+        return callback
+
+    def _apply_command(self, name: str, value: float) -> None:
+        """Apply a command to the patient (raises nothing; rejects with a WARN)."""
+        try:
+            if name == "cpap_pressure":
+                self.patient.set_airway_opening_pressure(value)
+            else:
+                self.patient.set_larynx_resistance(value)
+        except ParameterError as exc:
+            reason = f"rejected {name} command: {exc}; keeping {self._commands[name]:g}"
+            self.get_logger().warning(reason, throttle_duration_sec=2.0)
+            self._last_warning = (time.monotonic(), reason)
+            self.publish_diagnostics()
+            return
+        self._commands[name] = value
+        self.get_logger().info(f"{name} = {value:g} at t = {self.patient.t_s:.2f} s",
+                               throttle_duration_sec=1.0)
+
+    def _on_reset(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        """Restart the patient; published time keeps increasing."""
+        params = self.model_params
+        if self._pending_model:
+            params = params_from_mapping({**to_flat_dict(params), **self._pending_model})
+            self._pending_model = {}
+        self.model_params = params
+        if math.isfinite(self._last_stamp_s):
+            self._offset_s = self._last_stamp_s + self.sample_period_s
+        self.patient = Patient(params)
+        for name, value in self._commands.items():
+            self._apply_command(name, value)
+        self._halted = None
+        self._failure_reported = False
+        self._reanchor = True
+        resp.success = True
+        resp.message = f"patient reset; simulated time continues at {self._offset_s:.3f} s"
+        self.get_logger().info(resp.message)
+        self.publish_diagnostics()
+        return resp
+
+    def _on_pause(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
+        """data = true pauses, false resumes."""
+        self._paused = bool(req.data)
+        self._reanchor = True
+        resp.success = True
+        resp.message = "paused" if self._paused else "running"
+        self.publish_diagnostics()
+        return resp
+
+    # -------------------------------------------------------------- recording
+    def _open_recording(self) -> Any:
+        """A BagWriter when ``record_path`` is set, else None."""
+        path = str(self.get_parameter("record_path").value)
+        if not path:
+            return None
+        from preterm_lung_sim.recording.bag_writer import BagWriter
+        from preterm_lung_sim.recording.definitions import TOPIC_TYPES
+
+        writer = BagWriter(path, metadata={"recorder": "patient_node",
+                                           "node_namespace": self.get_namespace(),
+                                           "parameters": {k: str(v) for k, v in
+                                                          to_flat_dict(self.model_params).items()}})
+        for short, msgtype in TOPIC_TYPES.items():
+            name = short if short in ("/clock", "/diagnostics") else short.lstrip("/")
+            full = self.resolve_topic_name(name)
+            if short.lstrip("/") in _qos.COMMAND_TOPICS:
+                continue
+            writer.add_topic(full, msgtype, _qos.rosbag_profile(full))
+        self.get_logger().info(f"recording to {path}")
+        return writer
+
+    def _emit(self, pub: Any, msg: Any, t_s: float) -> None:
+        """Publish (and record) one message."""
+        if self.writer is None:
+            pub.publish(msg)
+            return
+        data = serialize_message(msg)
+        pub.publish(data)
+        self.writer.write_serialized(pub.topic_name, round(t_s * 1e9), data)
+
+    # -------------------------------------------------------------- publishing
+    def _publish_samples(self, samples: np.ndarray) -> None:
+        """Streams, state and /clock for every sample row."""
+        msg, fmsg, cmsg = self._state_msg, self._float_msg, self._clock_msg
+        for row in samples.tolist():
+            t = self._offset_s + row[0]
+            st = stamp(t)
+            for name, col in STREAM_COLUMNS.items():
+                fmsg.data = row[col]
+                self._emit(self.pub_float[name], fmsg, t)
+            msg.header.stamp = st
+            msg.breath_index = int(row[1])
+            for field, value in zip(STATE_FIELDS, row[2:], strict=True):
+                setattr(msg, field, value)
+            self._emit(self.pub_state, msg, t)
+            if self.publish_clock:
+                cmsg.clock = st
+                self._emit(self.pub_clock, cmsg, t)
+            self._last_stamp_s = t
+        self.samples_published += len(samples)
+
+    def _publish_breaths(self, breaths: np.ndarray) -> None:
+        """One BreathMetrics per completed breath."""
+        for row in breaths.tolist():
+            msg = BreathMetrics()
+            for field, value in zip(bl.METRIC_NAMES, row, strict=True):
+                if field == "breath_index":
+                    msg.breath_index = int(value)
+                elif field in BOOL_METRICS:
+                    setattr(msg, field, bool(value))
+                else:
+                    setattr(msg, field, value)
+            t_end = self._offset_s + msg.start_time_s + msg.duration_s
+            msg.header.stamp = stamp(t_end)
+            self._emit(self.pub_breath, msg, t_end)
+            self.breaths_published += 1
+
+    def _status(self) -> tuple[bytes, str]:
+        """Current diagnostics level and message."""
+        if self._halted:
+            return DiagnosticStatus.ERROR, self._halted
+        if self.patient.failed:
+            return DiagnosticStatus.ERROR, (
+                f"failure reached: TTF = {self.patient.failure_time_s:.1f} s "
+                f"({self.patient.failure_time_s / 3600.0:.3f} h)")
+        if self._last_warning and time.monotonic() - self._last_warning[0] < WARN_HOLD_S:
+            return DiagnosticStatus.WARN, self._last_warning[1]
+        return DiagnosticStatus.OK, "paused" if self._paused else "running"
+
+    def publish_diagnostics(self) -> None:
+        """One DiagnosticArray with the patient's status."""
+        now = time.monotonic()
+        sim = self.sim_time_s
+        rtf = (sim - self._diag_sim) / max(now - self._diag_wall, 1e-9)
+        self._diag_wall, self._diag_sim = now, sim
+        level, message = self._status()
+        ttf = self.patient.failure_time_s
+        values = {
+            "sim_time_s": f"{sim:.3f}", "patient_time_s": f"{self.patient.t_s:.3f}",
+            "breath_index": str(self.patient.breath_index), "failed": str(self.patient.failed),
+            "ttf_s": "" if ttf is None else f"{ttf:.3f}", "paused": str(self._paused),
+            "cpap_pressure_cmh2o": f"{self._commands['cpap_pressure']:g}",
+            "larynx_resistance_cmh2o_s_l": f"{self._commands['larynx_resistance']:g}",
+            "real_time_factor_setting": f"{self.rtf:g}", "achieved_real_time_factor": f"{rtf:.1f}",
+            "samples_published": str(self.samples_published),
+        }
+        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: simulation",
+                                  message=message, hardware_id="virtual_preterm_patient",
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = stamp(sim)
+        self._emit(self.pub_diag, arr, sim)
+
+    # ----------------------------------------------------------------- loop
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time as published (monotonic across resets)."""
+        return self._offset_s + self.patient.t_s
+
+    @property
+    def integrating(self) -> bool:
+        """True unless paused, halted or stopped at failure."""
+        stopped = self.stop_on_failure and self.patient.failed
+        return not (self._paused or self._halted or stopped)
+
+    def step(self) -> None:
+        """Integrate one chunk and publish its output."""
+        was_failed = self.patient.failed
+        try:
+            chunk = self.patient.advance(self.chunk_s, self.sample_period_s,
+                                         stop_on_failure=self.stop_on_failure)
+        except SolverError as exc:
+            self._halted = f"solver error: {exc} (call reset)"
+            self.get_logger().error(self._halted)
+            self.publish_diagnostics()
+            return
+        self._publish_samples(chunk.samples)
+        self._publish_breaths(chunk.breaths)
+        if self.patient.failed and not was_failed:
+            self.get_logger().error(
+                f"failure criterion reached: TTF = {self.patient.failure_time_s:.1f} s "
+                f"after {self.patient.breath_index} breaths")
+            self.publish_diagnostics()
+
+    def _deadline(self) -> float:
+        """Wall-clock (monotonic) time the current simulated time is due."""
+        if self._reanchor or self.rtf <= 0.0:
+            self._anchor_wall, self._anchor_sim = time.monotonic(), self.sim_time_s
+            self._reanchor = False
+            return self._anchor_wall
+        due = self._anchor_wall + (self.sim_time_s - self._anchor_sim) / self.rtf
+        if time.monotonic() - due > MAX_LAG_S:  # cannot keep up: do not burst
+            self._reanchor = True
+        return due
+
+    def run(self, executor: SingleThreadedExecutor) -> None:
+        """Main loop until a signal or rclpy shutdown."""
+        while not self._stop and rclpy.ok():
+            if self.integrating:
+                self.step()
+                due = self._deadline()
+                executor.spin_once(timeout_sec=0.0)
+            else:
+                self._reanchor = True
+                due = time.monotonic() + WAIT_SLICE_S
+            self._wait_until(executor, due)
+            if time.monotonic() - self._diag_wall >= 1.0:
+                self.publish_diagnostics()
+
+    def _wait_until(self, executor: SingleThreadedExecutor, due: float) -> None:
+        """Service callbacks until the wall deadline (bounded slices)."""
+        while not self._stop:
+            remaining = due - time.monotonic()
+            if remaining <= 0.0:
+                return
+            executor.spin_once(timeout_sec=min(remaining, WAIT_SLICE_S))
+
+    def request_stop(self, *_args: Any) -> None:
+        """Signal handler: leave the loop."""
+        self._stop = True
+
+    def close(self) -> None:
+        """Finalise the recording."""
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point ``patient_node``."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    try:
+        try:
+            node = PatientNode()
+        except ParameterError as exc:
+            print(f"[patient] invalid parameter: {exc}", file=sys.stderr, flush=True)
+            return 2
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, node.request_stop)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        node.get_logger().info(
+            f"patient running: real_time_factor {node.rtf:g}, {1 / node.sample_period_s:g} Hz")
+        node.run(executor)
+        return 0
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
