@@ -21,12 +21,35 @@ from numba import njit
 from . import units
 from .constitutive import chest_wall_pressure, recruited_fraction
 from .equations import (
-    ALPHA, AMUS, AW, BETA, BW, CF, CW, DF, DW, GAMMA, N_STATE, PAO, PERIOD, RUM_E,
-    lung_volume, outputs,
+    ALPHA,
+    AMUS,
+    AW,
+    BETA,
+    BW,
+    CF,
+    CW,
+    DF,
+    DW,
+    GAMMA,
+    N_STATE,
+    PAO,
+    PERIOD,
+    RUM_E,
+    lung_volume,
+    outputs,
 )
 from .integrator import (
-    ACC_COUNT, ACC_R_MAX, ACC_R_MIN, ACC_V_MAX, ACC_V_MIN, ACC_Y_MAX, ACC_Y_MIN, OK,
-    ST_H, integrate, reset_accumulator,
+    ACC_COUNT,
+    ACC_R_MAX,
+    ACC_R_MIN,
+    ACC_V_MAX,
+    ACC_V_MIN,
+    ACC_Y_MAX,
+    ACC_Y_MIN,
+    OK,
+    ST_H,
+    integrate,
+    reset_accumulator,
 )
 from .volume_loss import shifted_recruitment
 

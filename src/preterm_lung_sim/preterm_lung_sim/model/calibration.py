@@ -40,11 +40,22 @@ def _loss(rule: str, drive: str, gain: float) -> dict[str, Any]:
 
 
 def fit_gain(rule: str, drive: str, target_hours: float | None = None) -> float:
-    """Secant iteration in log space on gain so that TTF(s3) = the paper's value."""
+    """Secant iteration in log space on gain so that TTF(s3) = the paper's value.
+
+    Starts from a bracket found by stepping the gain x10 until TTF crosses
+    the target (TTF falls monotonically with the gain).
+    """
     target = target_hours or TABLE5[FIT_SCENARIO].paper_ttf_hours[0]
     g0, g1 = 0.01, 0.02
     f0 = _log_ratio(rule, drive, g0, target)
     f1 = _log_ratio(rule, drive, g1, target)
+    for _ in range(6):
+        if f0 * f1 <= 0.0:
+            break
+        step = 10.0 if f1 > 0.0 else 0.1
+        g0, f0 = g1, f1
+        g1 = g1 * step
+        f1 = _log_ratio(rule, drive, g1, target)
     for _ in range(12):
         if abs(f1) < 0.002 or f1 == f0:
             break

@@ -23,8 +23,19 @@ from numba import njit
 
 from . import units
 from .equations import (
-    AW, BW, DW, KC, N_STATE, RSD, RSM, KS, RV, TLC, VCMAX,
-    jacobian, lung_volume, rhs, upper_airway_terms,
+    AW,
+    KC,
+    KS,
+    N_STATE,
+    RSD,
+    RSM,
+    RV,
+    TLC,
+    VCMAX,
+    jacobian,
+    lung_volume,
+    rhs,
+    upper_airway_terms,
 )
 
 # ---- RODAS4 coefficients (KPP Rosenbrock, method RODAS-4) ----

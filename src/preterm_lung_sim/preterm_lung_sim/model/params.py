@@ -152,16 +152,21 @@ class VolumeLoss:
     """Progressive volume loss (section "Progressive volume loss").
 
     ``rule``: ``brown_ratio`` (c_F, d_F multiplied by the Brown radius
-    proportion), ``brown_pip`` (the proportion applied to the distending
-    pressure PIP and added to c_F, d_F scaled), see docs/model.md.
-    ``gain`` scales the per-breath shift (1 = literal reading).
+    proportion m), ``brown_pip`` (c_F shifted by (m - 1) PIP, d_F scaled by m),
+    ``brown_cf`` (c_F only). ``drive``: where the open fraction entering m is
+    read: ``ei`` (F_rec at end-inspiration, the literal text), ``ee``
+    (end-expiration) or ``mid`` (at the mid-tidal P_el, about the breath's
+    mean open fraction). ``gain`` scales m - 1 (1 = literal Brown proportion).
+    Defaults: the calibrated reading (``preterm-lung calibrate``,
+    docs/model.md "Volume-loss rule"): brown_ratio, mid, gain fitted to Table 5
+    simulation 3.
     """
 
     enabled: bool = True
     rule: str = "brown_ratio"
-    drive: str = "ei"
+    drive: str = "mid"
     brown_volume_ratio: float = 2.0
-    gain: float = 1.0
+    gain: float = 0.03138
     permanent_closure_fraction: float = 0.0
     failure_volume_loss: float = 0.9
 
@@ -181,9 +186,9 @@ class Initial:
 class Solver:
     """Integrator tolerances (Rodas4, analytic Jacobian)."""
 
-    rtol: float = 1e-4
-    atol: float = 1e-6
-    max_step_s: float = 0.05
+    rtol: float = 3e-4
+    atol: float = 3e-6
+    max_step_s: float = 0.1
 
 
 @dataclass(frozen=True)

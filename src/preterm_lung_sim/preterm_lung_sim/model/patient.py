@@ -130,7 +130,8 @@ class Patient:
         if not (isinstance(p_ao_cmh2o, (int, float)) and math.isfinite(p_ao_cmh2o)
                 and lo <= p_ao_cmh2o <= hi):
             raise ParameterError(
-                f"cpap_pressure = {p_ao_cmh2o!r} cmH2O is outside the allowed range [{lo:g}, {hi:g}]"
+                f"cpap_pressure = {p_ao_cmh2o!r} cmH2O is outside the allowed range "
+                f"[{lo:g}, {hi:g}]"
             )
         self.p[eq.PAO] = float(p_ao_cmh2o)
 
@@ -185,7 +186,8 @@ class Patient:
         status = int(self.ls[bl.LS_STATUS])
         if status != ig.OK:
             self.ls[bl.LS_STATUS] = 0.0
-            what = "step size underflow" if status == ig.STEP_TOO_SMALL else "state left the model's domain"
+            what = ("step size underflow" if status == ig.STEP_TOO_SMALL
+                    else "state left the model's domain")
             raise SolverError(f"integrator stopped at t = {self.t_s:.3f} s: {what}")
 
 

@@ -12,7 +12,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .params import ParameterError, PatientParams, load_params, params_from_mapping, read_yaml, ros_parameters
+from .params import (
+    ParameterError,
+    PatientParams,
+    load_params,
+    params_from_mapping,
+    read_yaml,
+    ros_parameters,
+)
 
 VARIANTS = ("constant", "variable", "variable_apnea")
 
@@ -106,7 +113,9 @@ def scenario_params(
     mapping: dict[str, Any] = variant_overrides(variant)
     mapping["interventions"] = {"cpap_trigger_f_rec": scenario.cpap_trigger_f_rec}
     mapping["volume_loss"] = {
-        "permanent_closure_fraction": PERMANENT_CLOSURE_FRACTION if scenario.permanent_closure else 0.0
+        "permanent_closure_fraction": (
+            PERMANENT_CLOSURE_FRACTION if scenario.permanent_closure else 0.0
+        )
     }
     params = params_from_mapping(mapping, base)
     return params_from_mapping(overrides, params) if overrides else params

@@ -57,7 +57,8 @@ def equilibrium(params: PatientParams, p_mus_c: float | None = None) -> np.ndarr
     def residual(x: np.ndarray) -> list[float]:
         p_el, log_vc_frac = x
         v_c = v[eq.VCMAX] / (1.0 + np.exp(-log_vc_frac))
-        p_cw = chest_wall_pressure(eq.lung_volume(p_el, v) + v_c, v[eq.AW], v[eq.BW], v[eq.CW], v[eq.DW])
+        p_cw = chest_wall_pressure(eq.lung_volume(p_el, v) + v_c, v[eq.AW], v[eq.BW], v[eq.CW],
+                                   v[eq.DW])
         p_tm = transmural_pressure(v_c, v[eq.VCMAX], v[eq.CC], v[eq.DC])
         return [p_cw + pm + p_tm, p_cw + pm + p_el]
 
@@ -68,7 +69,8 @@ def equilibrium(params: PatientParams, p_mus_c: float | None = None) -> np.ndarr
     return np.array([0.0, v_c, x[0], 0.0])
 
 
-def eigenvalues(params: PatientParams, p_mus_c: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def eigenvalues(params: PatientParams,
+                p_mus_c: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(equilibrium state, eigenvalues of the Jacobian there)."""
     y = equilibrium(params, p_mus_c)
     v = eq.pack(params)
@@ -80,7 +82,8 @@ def eigenvalues(params: PatientParams, p_mus_c: float | None = None) -> tuple[np
     return y, np.linalg.eigvals(jac)
 
 
-def analyse(params: PatientParams, factors: tuple[float, ...] = (2.0, 10.0)) -> list[StabilityResult]:
+def analyse(params: PatientParams,
+            factors: tuple[float, ...] = (2.0, 10.0)) -> list[StabilityResult]:
     """Eigenvalues at the nominal parameters and with each parameter x2, x10."""
     out = [_one(params, "nominal", 1.0)]
     for group, name in VARIED:
@@ -102,4 +105,5 @@ def _one(params: PatientParams, label: str, factor: float) -> StabilityResult:
     except (ParameterError, ValueError, ZeroDivisionError) as exc:
         return StabilityResult(label, factor, None, None, [], None, f"no equilibrium: {exc}")
     stable = bool(np.all(ev.real < 0.0))
-    return StabilityResult(label, factor, float(y[2]), float(y[1]), [complex(e) for e in ev], stable)
+    return StabilityResult(label, factor, float(y[2]), float(y[1]), [complex(e) for e in ev],
+                           stable)

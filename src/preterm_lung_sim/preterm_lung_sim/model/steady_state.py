@@ -84,3 +84,30 @@ def steady_state(params: PatientParams, sample_period_s: float = 0.001) -> dict[
     out["frc_ml"] = rest.frc_ml
     out["p_el_frc"] = rest.p_el_cmh2o
     return {k: float(out[k]) for k in KEYS}
+
+
+#: KEYS -> (Table 4 row, index in a printed range or None). Table 4's "V_A dot"
+#: row is compared with airway-opening flow and its "P_el" row with the dynamic
+#: lung pressure P_l,dyn = P_el + P_ve (docs/model.md, "Table 4 rows": both
+#: match the printed ranges within 3%, the alternatives are 5-20% off); alveolar
+#: flow and the static P_el have no row.
+PAPER_ROWS: dict[str, tuple[str, int | None]] = {
+    "c_l": ("c_l", None), "c_w": ("c_w", None), "c_rs": ("c_rs", None),
+    "r_rs_min": ("r_rs", 0), "r_rs_max": ("r_rs", 1),
+    "minute_ventilation_ml_min": ("minute_ventilation_ml_min", None),
+    "tidal_volume_ml": ("tidal_volume_ml", None),
+    "flow_min_ml_s": ("flow", 0), "flow_max_ml_s": ("flow", 1),
+    "p_a_min": ("p_a", 0), "p_a_max": ("p_a", 1),
+    "p_ldyn_min": ("p_el", 0), "p_ldyn_max": ("p_el", 1),
+    "p_pl_min": ("p_pl", 0), "p_pl_max": ("p_pl", 1),
+    "frc_ml": ("frc_ml", None), "p_el_frc": ("p_el_frc", None),
+}
+
+
+def paper_value(table4_column: dict[str, Any], key: str) -> float | None:
+    """The paper's value of one steady-state output (None: not in Table 4)."""
+    if key not in PAPER_ROWS:
+        return None
+    row, index = PAPER_ROWS[key]
+    value = table4_column[row]
+    return float(value if index is None else value[index])

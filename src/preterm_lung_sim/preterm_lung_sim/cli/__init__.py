@@ -1,0 +1,1 @@
+"""Batch command line (``preterm-lung``): one module per group of subcommands."""

@@ -1,0 +1,63 @@
+"""``preterm-lung``: the batch command line.
+
+Each command module exposes ``add_parsers(subparsers)``; every subparser sets
+``func(args) -> int``. Expected failures (bad scenario, unreadable YAML, bad
+value, bad recording) raise :class:`CliError` or a domain error listed in
+:data:`USER_ERRORS`; they print one line on stderr and exit 2, no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from preterm_lung_sim.model.params import ParameterError
+from preterm_lung_sim.model.patient import SolverError
+
+
+class CliError(Exception):
+    """A user-facing error: printed as one line, exit code 2."""
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """Exception types reported as one line (recording errors only if importable)."""
+    errors: list[type[BaseException]] = [CliError, ParameterError, SolverError]
+    try:
+        from preterm_lung_sim.recording.bag_reader import BagError
+        from preterm_lung_sim.recording.bag_writer import RecordingError
+
+        errors += [BagError, RecordingError]
+    except ImportError:  # recording extras not installed
+        pass
+    return tuple(errors)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import model_cmds, recording_cmds
+
+    parser = argparse.ArgumentParser(
+        prog="preterm-lung",
+        description="Virtual extremely preterm infant: batch simulations, paper "
+        "reproduction, recordings.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    model_cmds.add_parsers(sub)
+    recording_cmds.add_parsers(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except user_errors() as exc:
+        print(f"preterm-lung {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"preterm-lung {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

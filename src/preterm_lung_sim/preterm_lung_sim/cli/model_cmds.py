@@ -1,0 +1,349 @@
+"""Model subcommands: steady-state, simulate, table5, stability, calibrate, reproduce."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+from preterm_lung_sim.model import stability as stab
+from preterm_lung_sim.model.params import PatientParams, load_params
+from preterm_lung_sim.model.patient import Patient
+from preterm_lung_sim.model.scenarios import (
+    TABLE5,
+    VARIANTS,
+    resolve,
+    scenario_from_file,
+    scenario_params,
+)
+from preterm_lung_sim.model.steady_state import KEYS, steady_state
+
+#: Hours after which a Table 5 cell is reported as "no failure" (paper max: 24.7 h).
+TABLE5_MAX_HOURS = 60.0
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("steady-state", help="periodic steady state without volume loss (Table 4)")
+    p.add_argument("config", help="parameter YAML, e.g. config/high_cw.yaml")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_steady_state)
+
+    p = sub.add_parser("simulate", help="run one scenario to failure (Table 5 row or YAML)")
+    p.add_argument("scenario", help="s1..s14 (Table 5 rows) or a scenario YAML")
+    p.add_argument("--rate", choices=("constant", "variable"), default=None,
+                   help="breathing rate (default: constant for s1..s14, the file's for YAML)")
+    p.add_argument("--apnea", action="store_true", help="one 20 s apnea at 2 min")
+    p.add_argument("--max-hours", type=float, default=TABLE5_MAX_HOURS,
+                   help=f"stop after this many simulated hours (default {TABLE5_MAX_HOURS:g})")
+    p.add_argument("--record", metavar="BAG", default=None,
+                   help="also write a rosbag2 MCAP recording of every topic to BAG")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("table5", help="all 14 simulations x 3 variants beside the paper")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--scenarios", nargs="*", default=None, help="subset, e.g. s1 s3")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_table5)
+
+    p = sub.add_parser("stability", help="Appendix: equilibrium and Jacobian eigenvalues")
+    p.add_argument("config", nargs="?", default="high_cw", help="preset name or YAML")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_stability)
+
+    p = sub.add_parser("calibrate", help="fit the volume-loss gain per candidate rule (slow)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("reproduce", help="write the paper-reproduction report (Tables 4, 5)")
+    p.add_argument("--out", default="docs/reproduction.md", help="output Markdown file")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.set_defaults(func=cmd_reproduce)
+
+
+# ------------------------------------------------------------------ helpers
+def _params_for(config: str) -> PatientParams:
+    """A preset name (high_cw) or a parameter YAML path."""
+    from preterm_lung_sim.model.scenarios import preset_params
+
+    path = Path(config)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        return load_params(path)
+    return preset_params(config)
+
+
+def _print_json(obj: Any) -> None:
+    print(json.dumps(obj, indent=2, allow_nan=False))
+
+
+def _fmt(value: float | None, digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}g}"
+
+
+# -------------------------------------------------------------- steady-state
+def cmd_steady_state(args: argparse.Namespace) -> int:
+    result = steady_state(_params_for(args.config))
+    if args.json:
+        _print_json(result)
+        return 0
+    for key in KEYS:
+        print(f"{key:28s} {result[key]:10.4g}")
+    return 0
+
+
+# ------------------------------------------------------------------ simulate
+def simulation_params(name: str, rate: str | None, apnea: bool) -> tuple[str, PatientParams]:
+    """Parameters of ``simulate``'s SCENARIO with the rate/apnea options applied."""
+    key, row = resolve(name)
+    if row is not None:
+        variant = "variable_apnea" if apnea else (rate or "constant")
+        if apnea and rate == "constant":
+            params = scenario_params(row, "constant").replace(breathing={"apnea": True})
+        else:
+            params = scenario_params(row, variant)
+        return key, params
+    params = scenario_from_file(key)
+    changes: dict[str, Any] = {}
+    if rate is not None:
+        changes["rate_mode"] = rate
+    if apnea:
+        changes["apnea"] = True
+    return key, params.replace(breathing=changes) if changes else params
+
+
+def run_simulation(name: str, rate: str | None, apnea: bool, max_hours: float,
+                   record: str | None = None, progress: bool = False) -> dict[str, Any]:
+    """One simulation to failure; the ``simulate --json`` object."""
+    if not (max_hours > 0 and math.isfinite(max_hours)):
+        raise _cli_error(f"--max-hours = {max_hours!r} must be a positive number of hours")
+    key, params = simulation_params(name, rate, apnea)
+    patient = Patient(params)
+    bar = _progress_bar(max_hours * 3600.0, f"simulate {key}") if progress else None
+    update = (lambda t_s: bar.update(t_s - bar.n)) if bar is not None else None
+    start = time.perf_counter()
+    try:
+        if record:
+            breaths = _record(patient, record, key, max_hours, update)
+        else:
+            breaths = len(patient.run(max_hours, progress=update))
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - start
+    ttf = patient.failure_time_s
+    return {
+        "scenario": key,
+        "rate": params.breathing.rate_mode,
+        "apnea": params.breathing.apnea,
+        "ttf_hours": None if ttf is None else ttf / 3600.0,
+        "breaths": breaths,
+        "simulated_hours": patient.t_s / 3600.0,
+        "wall_s": wall,
+    }
+
+
+def _record(patient: Patient, path: str, scenario: str, max_hours: float,
+            progress: Any) -> int:
+    try:
+        from preterm_lung_sim.recording.batch import record_run
+    except ImportError as exc:
+        raise _cli_error(f"--record needs the recording extras (mcap): {exc}") from None
+    record_run(patient, path, max_hours=max_hours, metadata={"scenario": scenario},
+               progress=progress)
+    return patient.breath_index
+
+
+def _cli_error(message: str) -> Exception:
+    from .main import CliError
+
+    return CliError(message)
+
+
+def _progress_bar(total: float, desc: str) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="sim-s", unit_scale=True, file=sys.stderr,
+                disable=not sys.stderr.isatty(), leave=False)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    result = run_simulation(args.scenario, args.rate, args.apnea, args.max_hours, args.record,
+                            progress=not args.json)
+    if args.json:
+        _print_json(result)
+        return 0
+    ttf = result["ttf_hours"]
+    what = f"failure (90% volume loss) at {ttf:.3f} h" if ttf is not None else (
+        f"no failure within {result['simulated_hours']:.2f} h")
+    print(f"{result['scenario']} ({result['rate']} f{', apnea' if result['apnea'] else ''}): "
+          f"{what}; {result['breaths']} breaths in {result['wall_s']:.1f} s wall")
+    return 0
+
+
+# -------------------------------------------------------------------- table5
+def table5_cell(name: str, variant: str, max_hours: float = TABLE5_MAX_HOURS) -> dict[str, Any]:
+    """TTF of one Table 5 cell beside the paper's value."""
+    patient = Patient(scenario_params(TABLE5[name], variant))
+    start = time.perf_counter()
+    patient.run(max_hours)
+    ttf = patient.failure_time_s / 3600.0 if patient.failed else None
+    paper = TABLE5[name].paper_ttf_hours[VARIANTS.index(variant)]
+    return {"scenario": name, "variant": variant, "ttf_hours": ttf, "paper_hours": paper,
+            "ratio": None if ttf is None else ttf / paper, "breaths": patient.breath_index,
+            "wall_s": time.perf_counter() - start}
+
+
+def run_table5(jobs: int = 2, scenarios: list[str] | None = None,
+               progress: bool = True) -> list[dict[str, Any]]:
+    """Every requested cell, in table order, run on ``jobs`` processes."""
+    from tqdm import tqdm
+
+    if jobs < 1:
+        raise _cli_error(f"--jobs = {jobs} must be at least 1")
+    names = [resolve(s)[0] for s in scenarios] if scenarios else list(TABLE5)
+    for name in names:
+        if name not in TABLE5:
+            raise _cli_error(f"'{name}' is not a Table 5 row (s1..s14)")
+    # Longest cells (braking) first so both workers stay busy to the end.
+    cells = sorted(((n, v) for n in names for v in VARIANTS),
+                   key=lambda c: -TABLE5[c[0]].paper_ttf_hours[0])
+    results: dict[tuple[str, str], dict[str, Any]] = {}
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(table5_cell, n, v) for n, v in cells]
+        with tqdm(total=len(futures), desc="table5", unit="cell", file=sys.stderr,
+                  disable=not progress) as bar:
+            for fut in as_completed(futures):
+                cell = fut.result()
+                results[(cell["scenario"], cell["variant"])] = cell
+                bar.update(1)
+    return [results[(n, v)] for n in names for v in VARIANTS]
+
+
+def table5_markdown(cells: list[dict[str, Any]]) -> str:
+    """Table 5 as Markdown: ours | paper | ratio per variant."""
+    by_key = {(c["scenario"], c["variant"]): c for c in cells}
+    names = list(dict.fromkeys(c["scenario"] for c in cells))
+    head = ["Sim", "Condition"]
+    for v in ("constant f", "variable f", "variable f + AE"):
+        head += [f"{v}: ours (h)", "paper (h)", "ratio"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for n in names:
+        row = [n, TABLE5[n].describe()]
+        for v in VARIANTS:
+            c = by_key[(n, v)]
+            row += [_fmt(c["ttf_hours"]), f"{c['paper_hours']:g}", _fmt(c["ratio"], 2)]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def cmd_table5(args: argparse.Namespace) -> int:
+    start = time.perf_counter()
+    cells = run_table5(args.jobs, args.scenarios, progress=not args.json)
+    if args.json:
+        _print_json({"cells": cells, "wall_s": time.perf_counter() - start})
+        return 0
+    print(table5_markdown(cells))
+    print(f"\n{len(cells)} cells in {time.perf_counter() - start:.0f} s wall")
+    return 0
+
+
+# ----------------------------------------------------------------- stability
+def cmd_stability(args: argparse.Namespace) -> int:
+    results = stab.analyse(_params_for(args.config))
+    if args.json:
+        _print_json([{
+            "parameter": r.parameter, "factor": r.factor, "p_el_cmh2o": r.p_el_cmh2o,
+            "v_c_ml": r.v_c_ml, "stable": r.stable, "note": r.note,
+            "eigenvalues": [[e.real, e.imag] for e in r.eigenvalues],
+        } for r in results])
+        return 0
+    print(stability_markdown(results))
+    return 0
+
+
+def stability_markdown(results: list[stab.StabilityResult]) -> str:
+    lines = ["| parameter | factor | P_el eq (cmH2O) | V_c eq (ml) | max Re(lambda) (1/s) "
+             "| stable |",
+             "|---|---|---|---|---|---|"]
+    for r in results:
+        max_re = max((e.real for e in r.eigenvalues), default=float("nan"))
+        stable = {True: "yes", False: "NO", None: r.note or "-"}[r.stable]
+        lines.append(f"| {r.parameter} | x{r.factor:g} | {_fmt(r.p_el_cmh2o, 4)} | "
+                     f"{_fmt(r.v_c_ml, 4)} | {max_re:.4g} | {stable} |")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------- calibrate
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from preterm_lung_sim.model import calibration
+
+    results = calibration.calibrate(jobs=args.jobs)
+    if args.json:
+        _print_json([{"rule": r.rule, "drive": r.drive, "gain": r.gain,
+                      "ttf_hours": r.ttf_hours, "rms_log_error": r.rms_log_error}
+                     for r in results])
+        return 0
+    print(calibration.format_results(results))
+    return 0
+
+
+# ----------------------------------------------------------------- reproduce
+PRESETS = ("high_cw", "low_cw", "high_cw_braking", "low_cw_braking")
+
+
+def table4_markdown() -> str:
+    """Table 4: every steady-state output beside the paper's value."""
+    from preterm_lung_sim.model.steady_state import TABLE4, paper_value
+
+    lines = ["| output | " + " | ".join(f"{p}: ours | paper" for p in PRESETS) + " |",
+             "|---|" + "---|---|" * len(PRESETS)]
+    ours = {p: steady_state(_params_for(p)) for p in PRESETS}
+    for key in KEYS:
+        row = [key]
+        for p in PRESETS:
+            ref = paper_value(TABLE4[p], key)
+            row += [f"{ours[p][key]:.4g}", "-" if ref is None else f"{ref:g}"]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from preterm_lung_sim import __version__
+
+    start = time.perf_counter()
+    cells = run_table5(args.jobs)
+    parts = [
+        "# Reproduction of the paper's tables",
+        "",
+        f"Generated by `make reproduce` (`preterm-lung reproduce`), preterm_lung_sim "
+        f"{__version__}, in {{wall}} s. Do not edit by hand; docs/model.md explains every "
+        "departure.",
+        "",
+        "## Table 4: steady state without volume loss",
+        "",
+        "Paper values as printed; `p_el` is the static recoil P_el and `p_ldyn` = P_el + P_ve "
+        "(docs/model.md, 'Table 4 rows'). Flows are airway-opening flows.",
+        "",
+        table4_markdown(),
+        "",
+        "## Table 5: time to failure (hours to 90% volume loss)",
+        "",
+        table5_markdown(cells),
+        "",
+        "## Appendix: stability (high C_w, P_mus,C = -A_mus)",
+        "",
+        stability_markdown(stab.analyse(_params_for("high_cw"))),
+        "",
+    ]
+    text = "\n".join(parts).replace("{wall}", f"{time.perf_counter() - start:.0f}")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(f"wrote {out}")
+    return 0
