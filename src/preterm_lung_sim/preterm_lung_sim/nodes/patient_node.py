@@ -1,12 +1,19 @@
 """``patient`` node: the virtual preterm infant as a ROS 2 node.
 
-Simulated time advances in chunks of ``chunk_s`` (default 0.01 s = one sample)
-through :meth:`Patient.advance`; between chunks the node services its
-subscriptions and services, so a command received applies at the next chunk
-boundary (mid-breath).  With ``real_time_factor`` r > 0 the loop waits until
-the wall-clock deadline ``t0_wall + sim_elapsed / r`` (monotonic anchor,
-re-anchored on pause/resume, reset, r changes or when more than 1 s behind),
-so there is no drift over hours; r = 0 runs as fast as possible.
+Threads: the *simulation thread* (the process' main thread) owns the
+:class:`Patient`, integrates it in chunks of ``chunk_s`` simulated seconds
+(default 0.01 s = one sample) through :meth:`Patient.advance` and publishes
+everything (and writes the recording).  An *executor thread* spins the node
+(command subscriptions, services, parameter callbacks); callbacks validate
+their input and hand the change to the simulation thread, which applies it at
+the next chunk boundary (mid-breath).  So a command costs the integrating loop
+nothing until it arrives, and the loop never polls DDS.
+
+With ``real_time_factor`` r > 0 each chunk is integrated and published once
+the monotonic wall clock reaches ``t0_wall + (sim_end_of_chunk - t0_sim) / r``
+(an anchor re-set on start, pause/resume, reset, r changes, or when more than
+1 s behind), so samples are never published before their time and there is no
+drift over hours; r = 0 runs as fast as possible.
 
 Published (relative names; QoS in :mod:`._qos`):
     ``alveolar_pressure``, ``pleural_pressure`` (Float64, cmH2O), ``flow``
@@ -15,25 +22,29 @@ Published (relative names; QoS in :mod:`._qos`):
     breath; ``/clock`` every sample; ``/diagnostics`` at 1 Hz wall and on events
     (OK; WARN after a rejected command, with the reason; ERROR once failure is
     reached, with the TTF, or on solver trouble).
-Subscribed: ``cpap_pressure`` (Float64, cmH2O airway-opening pressure) and
-    ``larynx_resistance`` (Float64, cmH2O s/L expiratory R_u,m; 200 = braking).
-    Invalid commands are rejected (throttled warning + diagnostics WARN); the
-    last valid value stays in force.
+Subscribed: ``cpap_pressure`` (Float64, cmH2O airway-opening pressure,
+    accepted range [0, 30]) and ``larynx_resistance`` (Float64, cmH2O s/L
+    expiratory R_u,m, accepted range [1, 5000]; 20 = normal, 200 = braking).
+    Invalid commands (NaN, inf, out of range) are rejected (throttled warning
+    + diagnostics WARN); the last valid value stays in force.
 Services: ``reset`` (std_srvs/Trigger) restarts the patient at its initial
     conditions (physiological time, breath_index restart at 0) with the current
     parameters and the command values in force; published stamps and /clock
-    keep increasing (an offset is added).  ``pause`` (std_srvs/SetBool).
+    keep increasing (an offset is added).  ``pause`` (std_srvs/SetBool, true =
+    pause, false = resume); the response message gives the simulated time.
 
 Parameters: every model parameter as ``group.field`` (see
-:mod:`preterm_lung_sim.model.params`), validated at start (a clear error and
-exit code 2 on an invalid value) and at run time (rejected with the allowed
-range).  Model parameter changes at run time take effect at the next
-``reset``; ``real_time_factor``, ``publish_rate_hz``, ``chunk_s`` and
+:mod:`preterm_lung_sim.model.params`), validated at start (a message naming
+the parameter and exit code 2 on an invalid value) and at run time (rejected
+with the allowed range).  Model parameter changes at run time take effect at
+the next ``reset``; ``real_time_factor``, ``publish_rate_hz``, ``chunk_s`` and
 ``stop_on_failure`` take effect immediately.  ``record_path`` (start only)
-writes everything published to a rosbag2 MCAP bag.
+writes everything published, and the commands applied, to a rosbag2 MCAP bag
+(finalised on SIGINT/SIGTERM).
 
-Time stamps (``header.stamp``, ``/clock``) are simulated time; ``breath``
-fields ``start_time_s`` are the patient's physiological time (since reset).
+Time stamps (``header.stamp``, ``/clock``, bag log times) are simulated time;
+``breath`` fields ``start_time_s`` are the patient's physiological time (since
+reset).
 """
 
 from __future__ import annotations
@@ -41,7 +52,9 @@ from __future__ import annotations
 import math
 import signal
 import sys
+import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -53,9 +66,10 @@ from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
     ParameterDescriptor,
+    ParameterType,
     SetParametersResult,
 )
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
@@ -77,7 +91,13 @@ from preterm_lung_sim.model.params import (
     params_from_mapping,
     to_flat_dict,
 )
-from preterm_lung_sim.model.patient import SAMPLE_COLUMNS, Patient, SolverError
+from preterm_lung_sim.model.patient import (
+    LARYNX_RANGE_CMH2O_S_L,
+    P_AO_RANGE_CMH2O,
+    SAMPLE_COLUMNS,
+    Patient,
+    SolverError,
+)
 
 from . import _qos
 
@@ -99,6 +119,13 @@ NODE_RANGES: dict[str, tuple[float, float]] = {
 START_ONLY = frozenset({"record_path", "publish_clock", "start_paused"})
 IGNORED_PREFIXES = ("qos_overrides.", "scenario")
 
+#: Accepted command ranges.  CPAP is a positive airway pressure: the node
+#: rejects negative values although the core would integrate down to -5 cmH2O.
+COMMAND_RANGES: dict[str, tuple[float, float, str]] = {
+    "cpap_pressure": (0.0, P_AO_RANGE_CMH2O[1], "cmH2O"),
+    "larynx_resistance": (LARYNX_RANGE_CMH2O_S_L[0], LARYNX_RANGE_CMH2O_S_L[1], "cmH2O s/L"),
+}
+
 STREAM_COLUMNS = {
     "alveolar_pressure": SAMPLE_COLUMNS.index("p_a_cmh2o"),
     "pleural_pressure": SAMPLE_COLUMNS.index("p_pl_cmh2o"),
@@ -107,9 +134,13 @@ STREAM_COLUMNS = {
 }
 STATE_FIELDS = SAMPLE_COLUMNS[2:]
 BOOL_METRICS = frozenset({"apnea", "failed"})
-WARN_HOLD_S = 5.0
-MAX_LAG_S = 1.0
-WAIT_SLICE_S = 0.05
+WARN_HOLD_S = 5.0  # a rejected command keeps diagnostics at WARN this long (wall)
+MAX_LAG_S = 1.0  # further behind the wall deadline than this: re-anchor, do not burst
+IDLE_SLICE_S = 0.1  # paused / stopped: wake up at least this often
+SPIN_SLICE_S = 0.1  # executor thread: check for shutdown this often
+SERVICE_TIMEOUT_S = 5.0  # a service waits this long for the simulation thread
+DIAG_PERIOD_S = 1.0  # wall
+GIL_SWITCH_S = 0.0005  # let the executor thread in quickly when r = 0
 
 
 def stamp(t_s: float) -> Time:
@@ -125,8 +156,9 @@ def model_descriptor(name: str, default: Any) -> ParameterDescriptor:
         lo, hi, _, _ = RANGES[name]
         desc.description += f", allowed {describe_range(name)}"
         if isinstance(default, int) and not isinstance(default, bool):
-            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
-        else:
+            if math.isfinite(lo) and math.isfinite(hi):
+                desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        elif math.isfinite(lo) and math.isfinite(hi):
             desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
                                                             to_value=float(hi), step=0.0)]
     elif name in CHOICES:
@@ -135,11 +167,12 @@ def model_descriptor(name: str, default: Any) -> ParameterDescriptor:
 
 
 def node_descriptor(name: str) -> ParameterDescriptor:
-    """Descriptor of a node parameter."""
+    """Descriptor of a node parameter (numbers accept integer or double values)."""
     desc = ParameterDescriptor(description=NODE_PARAMS[name][1])
     if name in NODE_RANGES:
         lo, hi = NODE_RANGES[name]
-        desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+        desc.description += f", allowed [{lo:g}, {hi:g}]"
+        desc.dynamic_typing = True
     if name in START_ONLY:
         desc.read_only = True
     return desc
@@ -164,6 +197,15 @@ def check_node_value(name: str, value: Any) -> Any:
     return float(value)
 
 
+def check_command(name: str, value: float) -> float:
+    """Validate a command value (raises ParameterError with the reason)."""
+    lo, hi, unit = COMMAND_RANGES[name]
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise ParameterError(f"{name} = {value!r} {unit} is outside the accepted range "
+                             f"[{lo:g}, {hi:g}]")
+    return value
+
+
 def is_ignored(name: str) -> bool:
     """Parameters the node accepts but does not use itself."""
     return name in NODE_PARAMETER_NAMES or name.startswith(IGNORED_PREFIXES)
@@ -177,14 +219,16 @@ class PatientNode(Node):
         self.model_params = self._declare_model_parameters()
         self._declare_node_parameters()
         self.patient = Patient(self.model_params)
+        self._lock = threading.Lock()  # guards _pending_model
         self._pending_model: dict[str, Any] = {}
+        self._actions: deque[Callable[[], None]] = deque()
+        self._wake = threading.Event()
         self._commands = {"cpap_pressure": self.patient.p_ao_cmh2o,
                           "larynx_resistance": self.patient.larynx_resistance_cmh2o_s_l}
         self._offset_s = 0.0
         self._last_stamp_s = -math.inf
         self._paused = bool(self.get_parameter("start_paused").value)
         self._halted: str | None = None
-        self._failure_reported = False
         self._last_warning: tuple[float, str] | None = None
         self._stop = False
         self._reanchor = True
@@ -194,6 +238,7 @@ class PatientNode(Node):
         self._diag_sim = 0.0
         self.samples_published = 0
         self.breaths_published = 0
+        self.commands_rejected = 0
         self.writer = self._open_recording()
         self._make_interfaces()
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -228,7 +273,7 @@ class PatientNode(Node):
         self.publish_clock = bool(p("publish_clock").value)
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        """Validate run-time parameter changes; apply node ones immediately."""
+        """Validate run-time parameter changes (executor thread)."""
         model: dict[str, Any] = {}
         node: dict[str, Any] = {}
         try:
@@ -240,20 +285,26 @@ class PatientNode(Node):
                 elif prm.name == "use_sim_time" or is_ignored(prm.name):
                     continue
                 else:
+                    if prm.type_ == ParameterType.PARAMETER_NOT_SET:
+                        raise ParameterError(f"parameter '{prm.name}' cannot be undeclared")
                     model[prm.name] = check_value(prm.name, prm.value)
             if model:
-                merged = {**to_flat_dict(self.model_params), **self._pending_model, **model}
+                with self._lock:
+                    merged = {**to_flat_dict(self.model_params), **self._pending_model, **model}
                 params_from_mapping(merged)  # relations between parameters
         except ParameterError as exc:
+            self.get_logger().warning(f"rejected parameter change: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
-        self._pending_model.update(model)
-        self._apply_node_parameters(node)
         if model:
+            with self._lock:
+                self._pending_model.update(model)
             self.get_logger().info(f"model parameters {sorted(model)} apply at the next reset")
+        if node:
+            self._post(lambda: self._apply_node_parameters(node))
         return SetParametersResult(successful=True)
 
     def _apply_node_parameters(self, values: dict[str, Any]) -> None:
-        """Immediate node parameter changes."""
+        """Immediate node parameter changes (simulation thread)."""
         if "real_time_factor" in values:
             self.rtf = values["real_time_factor"]
             self._reanchor = True
@@ -261,6 +312,7 @@ class PatientNode(Node):
             self.sample_period_s = 1.0 / values["publish_rate_hz"]
         if "chunk_s" in values:
             self.chunk_s = values["chunk_s"]
+            self._reanchor = True
         if "stop_on_failure" in values:
             self.stop_on_failure = values["stop_on_failure"]
 
@@ -274,67 +326,118 @@ class PatientNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", _qos.CLOCK_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics",
                                               _qos.DIAGNOSTICS_QOS)
-        self.create_subscription(Float64, "cpap_pressure",
-                                 self._command_cb("cpap_pressure"), _qos.COMMAND_QOS)
-        self.create_subscription(Float64, "larynx_resistance",
-                                 self._command_cb("larynx_resistance"), _qos.COMMAND_QOS)
+        self.command_topics = {name: self.resolve_topic_name(name)
+                               for name in _qos.COMMAND_TOPICS}
+        for name in _qos.COMMAND_TOPICS:
+            self.create_subscription(Float64, name, self._command_cb(name), _qos.COMMAND_QOS)
         self.create_service(Trigger, "reset", self._on_reset)
         self.create_service(SetBool, "pause", self._on_pause)
         self._state_msg = RespiratoryState()
         self._float_msg = Float64()
         self._clock_msg = Clock()
 
+    def _post(self, action: Callable[[], None]) -> None:
+        """Run ``action`` in the simulation thread at the next chunk boundary."""
+        self._actions.append(action)
+        self._wake.set()
+
+    def _post_and_wait(self, action: Callable[[], str]) -> tuple[bool, str]:
+        """Run ``action`` in the simulation thread; wait for its message."""
+        done = threading.Event()
+        result: list[str] = []
+
+        def run() -> None:
+            try:
+                result.append(action())
+            finally:
+                done.set()
+
+        self._post(run)
+        deadline = time.monotonic() + SERVICE_TIMEOUT_S
+        while not done.wait(0.05):
+            if self._stop or time.monotonic() > deadline:
+                return False, "the simulation loop did not answer (shutting down?)"
+        return (True, result[0]) if result else (False, "request failed (see the node's log)")
+
     def _command_cb(self, name: str) -> Callable[[Float64], None]:
-        """Subscription callback applying one command topic."""
+        """Subscription callback (executor thread): validate, then hand over."""
         def callback(msg: Float64) -> None:
-            self._apply_command(name, float(msg.data))
+            value = float(msg.data)
+            try:
+                check_command(name, value)
+            except ParameterError as exc:
+                self._reject(name, exc)
+                return
+            self._post(lambda: self._apply_command(name, value))
         return callback
 
+    def _reject(self, name: str, exc: Exception) -> None:
+        """Throttled warning + diagnostics WARN; the last valid value stays."""
+        reason = f"rejected {name} command: {exc}; keeping {self._commands[name]:g}"
+        self.get_logger().warning(reason, throttle_duration_sec=2.0)
+        self.commands_rejected += 1
+        self._last_warning = (time.monotonic(), reason)
+        self._post(self.publish_diagnostics)
+
     def _apply_command(self, name: str, value: float) -> None:
-        """Apply a command to the patient (raises nothing; rejects with a WARN)."""
+        """Apply a validated command to the patient (simulation thread)."""
         try:
             if name == "cpap_pressure":
                 self.patient.set_airway_opening_pressure(value)
             else:
                 self.patient.set_larynx_resistance(value)
-        except ParameterError as exc:
-            reason = f"rejected {name} command: {exc}; keeping {self._commands[name]:g}"
-            self.get_logger().warning(reason, throttle_duration_sec=2.0)
-            self._last_warning = (time.monotonic(), reason)
-            self.publish_diagnostics()
+        except ParameterError as exc:  # the core's own check (should not happen)
+            self._reject(name, exc)
             return
+        changed = value != self._commands[name]
         self._commands[name] = value
-        self.get_logger().info(f"{name} = {value:g} at t = {self.patient.t_s:.2f} s",
-                               throttle_duration_sec=1.0)
+        if self.writer is not None:
+            self.writer.write_serialized(self.command_topics[name],
+                                         round(self.sim_time_s * 1e9),
+                                         serialize_message(Float64(data=value)))
+        if changed:
+            self.get_logger().info(
+                f"{name} = {value:g} from t = {self.sim_time_s:.2f} s "
+                f"(patient time {self.patient.t_s:.2f} s)")
+            self.publish_diagnostics()
 
     def _on_reset(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
-        """Restart the patient; published time keeps increasing."""
-        params = self.model_params
-        if self._pending_model:
-            params = params_from_mapping({**to_flat_dict(params), **self._pending_model})
-            self._pending_model = {}
-        self.model_params = params
-        if math.isfinite(self._last_stamp_s):
-            self._offset_s = self._last_stamp_s + self.sample_period_s
-        self.patient = Patient(params)
-        for name, value in self._commands.items():
-            self._apply_command(name, value)
-        self._halted = None
-        self._failure_reported = False
-        self._reanchor = True
-        resp.success = True
-        resp.message = f"patient reset; simulated time continues at {self._offset_s:.3f} s"
-        self.get_logger().info(resp.message)
-        self.publish_diagnostics()
+        """Service ``reset`` (executor thread)."""
+        resp.success, resp.message = self._post_and_wait(self._do_reset)
         return resp
 
-    def _on_pause(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
-        """data = true pauses, false resumes."""
-        self._paused = bool(req.data)
+    def _do_reset(self) -> str:
+        """Restart the patient; published time keeps increasing (simulation thread)."""
+        with self._lock:
+            pending, self._pending_model = self._pending_model, {}
+        if pending:
+            self.model_params = params_from_mapping({**to_flat_dict(self.model_params),
+                                                     **pending})
+        if math.isfinite(self._last_stamp_s):
+            self._offset_s = self._last_stamp_s + self.sample_period_s
+        self.patient = Patient(self.model_params)
+        self.patient.set_airway_opening_pressure(self._commands["cpap_pressure"])
+        self.patient.set_larynx_resistance(self._commands["larynx_resistance"])
+        self._halted = None
         self._reanchor = True
-        resp.success = True
-        resp.message = "paused" if self._paused else "running"
+        message = f"patient reset; simulated time continues at {self._offset_s:.3f} s"
+        self.get_logger().info(message)
         self.publish_diagnostics()
+        return message
+
+    def _on_pause(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
+        """Service ``pause``: data = true pauses, false resumes (executor thread)."""
+        paused = bool(req.data)
+
+        def apply() -> str:
+            self._paused = paused
+            self._reanchor = True
+            self.publish_diagnostics()
+            return (f"{'paused' if paused else 'running'} at sim_time_s={self.sim_time_s:.6f} "
+                    f"patient_time_s={self.patient.t_s:.6f} "
+                    f"breath_index={self.patient.breath_index}")
+
+        resp.success, resp.message = self._post_and_wait(apply)
         return resp
 
     # -------------------------------------------------------------- recording
@@ -353,8 +456,6 @@ class PatientNode(Node):
         for short, msgtype in TOPIC_TYPES.items():
             name = short if short in ("/clock", "/diagnostics") else short.lstrip("/")
             full = self.resolve_topic_name(name)
-            if short.lstrip("/") in _qos.COMMAND_TOPICS:
-                continue
             writer.add_topic(full, msgtype, _qos.rosbag_profile(full))
         self.get_logger().info(f"recording to {path}")
         return writer
@@ -410,15 +511,16 @@ class PatientNode(Node):
         if self._halted:
             return DiagnosticStatus.ERROR, self._halted
         if self.patient.failed:
+            ttf = self.patient.failure_time_s or 0.0
             return DiagnosticStatus.ERROR, (
-                f"failure reached: TTF = {self.patient.failure_time_s:.1f} s "
-                f"({self.patient.failure_time_s / 3600.0:.3f} h)")
-        if self._last_warning and time.monotonic() - self._last_warning[0] < WARN_HOLD_S:
-            return DiagnosticStatus.WARN, self._last_warning[1]
+                f"failure reached: TTF = {ttf:.1f} s ({ttf / 3600.0:.3f} h)")
+        warning = self._last_warning
+        if warning and time.monotonic() - warning[0] < WARN_HOLD_S:
+            return DiagnosticStatus.WARN, warning[1]
         return DiagnosticStatus.OK, "paused" if self._paused else "running"
 
     def publish_diagnostics(self) -> None:
-        """One DiagnosticArray with the patient's status."""
+        """One DiagnosticArray with the patient's status (simulation thread)."""
         now = time.monotonic()
         sim = self.sim_time_s
         rtf = (sim - self._diag_sim) / max(now - self._diag_wall, 1e-9)
@@ -426,13 +528,15 @@ class PatientNode(Node):
         level, message = self._status()
         ttf = self.patient.failure_time_s
         values = {
-            "sim_time_s": f"{sim:.3f}", "patient_time_s": f"{self.patient.t_s:.3f}",
+            "sim_time_s": f"{sim:.6f}", "patient_time_s": f"{self.patient.t_s:.6f}",
             "breath_index": str(self.patient.breath_index), "failed": str(self.patient.failed),
             "ttf_s": "" if ttf is None else f"{ttf:.3f}", "paused": str(self._paused),
             "cpap_pressure_cmh2o": f"{self._commands['cpap_pressure']:g}",
             "larynx_resistance_cmh2o_s_l": f"{self._commands['larynx_resistance']:g}",
             "real_time_factor_setting": f"{self.rtf:g}", "achieved_real_time_factor": f"{rtf:.1f}",
             "samples_published": str(self.samples_published),
+            "breaths_published": str(self.breaths_published),
+            "commands_rejected": str(self.commands_rejected),
         }
         status = DiagnosticStatus(level=level, name=f"{self.get_name()}: simulation",
                                   message=message, hardware_id="virtual_preterm_patient",
@@ -467,59 +571,87 @@ class PatientNode(Node):
         self._publish_samples(chunk.samples)
         self._publish_breaths(chunk.breaths)
         if self.patient.failed and not was_failed:
+            ttf = self.patient.failure_time_s or 0.0
             self.get_logger().error(
-                f"failure criterion reached: TTF = {self.patient.failure_time_s:.1f} s "
+                f"failure criterion reached: TTF = {ttf:.1f} s ({ttf / 3600.0:.3f} h) "
                 f"after {self.patient.breath_index} breaths")
             self.publish_diagnostics()
 
     def _deadline(self) -> float:
-        """Wall-clock (monotonic) time the current simulated time is due."""
-        if self._reanchor or self.rtf <= 0.0:
-            self._anchor_wall, self._anchor_sim = time.monotonic(), self.sim_time_s
+        """Monotonic wall time at which the next chunk's end is due (r > 0)."""
+        now = time.monotonic()
+        if self._reanchor:
+            self._anchor_wall, self._anchor_sim = now, self.sim_time_s
             self._reanchor = False
-            return self._anchor_wall
-        due = self._anchor_wall + (self.sim_time_s - self._anchor_sim) / self.rtf
-        if time.monotonic() - due > MAX_LAG_S:  # cannot keep up: do not burst
-            self._reanchor = True
+        due = self._anchor_wall + (self.sim_time_s + self.chunk_s - self._anchor_sim) / self.rtf
+        if now - due > MAX_LAG_S:  # cannot keep up: do not burst to catch up
+            self._anchor_wall, self._anchor_sim = now, self.sim_time_s
+            due = now + self.chunk_s / self.rtf
         return due
 
-    def run(self, executor: SingleThreadedExecutor) -> None:
-        """Main loop until a signal or rclpy shutdown."""
-        while not self._stop and rclpy.ok():
-            if self.integrating:
-                self.step()
-                due = self._deadline()
-                executor.spin_once(timeout_sec=0.0)
-            else:
-                self._reanchor = True
-                due = time.monotonic() + WAIT_SLICE_S
-            self._wait_until(executor, due)
-            if time.monotonic() - self._diag_wall >= 1.0:
-                self.publish_diagnostics()
+    def _run_actions(self) -> None:
+        """Apply what the executor thread handed over."""
+        self._wake.clear()
+        while self._actions:
+            action = self._actions.popleft()
+            try:
+                action()
+            except Exception as exc:  # noqa: BLE001 - input must never kill the node
+                self.get_logger().error(f"request failed: {exc!r}")
 
-    def _wait_until(self, executor: SingleThreadedExecutor, due: float) -> None:
-        """Service callbacks until the wall deadline (bounded slices)."""
-        while not self._stop:
-            remaining = due - time.monotonic()
-            if remaining <= 0.0:
-                return
-            executor.spin_once(timeout_sec=min(remaining, WAIT_SLICE_S))
+    def _sleep_until(self, due: float) -> bool:
+        """Wait for the wall deadline; True if woken early by a request."""
+        remaining = due - time.monotonic()
+        if remaining <= 0.0:
+            return False
+        return self._wake.wait(remaining)
+
+    def run(self) -> None:
+        """Simulation loop until a signal or rclpy shutdown."""
+        while not self._stop and self.context.ok():
+            self._run_actions()
+            if time.monotonic() - self._diag_wall >= DIAG_PERIOD_S:
+                self.publish_diagnostics()
+            if not self.integrating:
+                self._reanchor = True
+                self._wake.wait(IDLE_SLICE_S)
+                continue
+            if self.rtf > 0.0 and self._sleep_until(self._deadline()):
+                continue  # apply the request first, then wait for the rest
+            self.step()
+
+    def spin_thread(self, executor: SingleThreadedExecutor) -> threading.Thread:
+        """Start the executor thread (subscriptions, services, parameters)."""
+        def spin() -> None:
+            while not self._stop and self.context.ok():
+                try:
+                    executor.spin_once(timeout_sec=SPIN_SLICE_S)
+                except (ExternalShutdownException, KeyboardInterrupt):
+                    break
+                except Exception as exc:  # noqa: BLE001 - keep serving
+                    self.get_logger().error(f"callback failed: {exc!r}")
+
+        thread = threading.Thread(target=spin, name="patient-executor", daemon=True)
+        thread.start()
+        return thread
 
     def request_stop(self, *_args: Any) -> None:
         """Signal handler: leave the loop."""
         self._stop = True
+        self._wake.set()
 
     def close(self) -> None:
         """Finalise the recording."""
         if self.writer is not None:
-            self.writer.close()
-            self.writer = None
+            writer, self.writer = self.writer, None
+            writer.close()
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point ``patient_node``."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    node: PatientNode | None = None
+    thread: threading.Thread | None = None
     try:
         try:
             node = PatientNode()
@@ -528,14 +660,24 @@ def main(args: list[str] | None = None) -> int:
             return 2
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, node.request_stop)
+        sys.setswitchinterval(GIL_SWITCH_S)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        thread = node.spin_thread(executor)
         node.get_logger().info(
-            f"patient running: real_time_factor {node.rtf:g}, {1 / node.sample_period_s:g} Hz")
-        node.run(executor)
+            f"patient running: real_time_factor {node.rtf:g}, "
+            f"{1 / node.sample_period_s:g} Hz, chunk {node.chunk_s:g} s"
+            + (", paused" if node._paused else ""))
+        node.run()
+        node.get_logger().info(
+            f"stopping at t = {node.sim_time_s:.2f} s: {node.samples_published} samples, "
+            f"{node.breaths_published} breaths published")
         return 0
     finally:
         if node is not None:
+            node.request_stop()
+            if thread is not None:
+                thread.join(timeout=5.0)
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()

@@ -1,0 +1,144 @@
+"""``cpap_controller`` node: the example CPAP controller and reference client.
+
+Subscribes to ``breath`` (BreathMetrics) and, the first time the recruited
+fraction at end-inspiration ``f_rec_ei`` falls below ``trigger_frec``,
+publishes ``cpap_pressure`` = ``cpap_cmh2o`` (std_msgs/Float64, cmH2O) once.
+The command is latched (reliable, transient_local, depth 1: the patient's
+command QoS), so a patient that starts or restarts later still gets it.  This
+is the paper's Table 5 intervention (simulations 9-14: 5 cmH2O CPAP once
+F_rec,EI < 0.9 / 0.95 / 0.97).
+
+Parameters: ``trigger_frec`` (default 0.9, in (0, 1]), ``cpap_cmh2o``
+(default 5.0, in [0, 30]), ``use_sim_time`` (default **true**: the node's
+clock follows the patient's ``/clock``; log stamps are simulated time).
+Invalid values stop the node at start (exit code 2) and are rejected at run
+time.  A ``breath`` message with ``failed`` set is logged once.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Float64
+
+from preterm_lung_msgs.msg import BreathMetrics
+
+from . import _qos
+
+DEFAULTS: dict[str, float] = {"trigger_frec": 0.9, "cpap_cmh2o": 5.0}
+RANGES: dict[str, tuple[float, float]] = {"trigger_frec": (0.0, 1.0), "cpap_cmh2o": (0.0, 30.0)}
+
+
+class ControllerParameterError(ValueError):
+    """An invalid controller parameter."""
+
+
+def check(name: str, value: Any) -> float:
+    """Validate a controller parameter."""
+    lo, hi = RANGES[name]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value) or not lo <= value <= hi \
+            or (name == "trigger_frec" and value == 0.0):
+        raise ControllerParameterError(f"parameter '{name}' = {value!r} is outside the allowed "
+                                       f"range {'(' if name == 'trigger_frec' else '['}"
+                                       f"{lo:g}, {hi:g}]")
+    return float(value)
+
+
+class CpapController(Node):
+    """Apply CPAP once F_rec at end-inspiration drops below the trigger."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("cpap_controller", **kwargs)
+        overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
+        if "use_sim_time" not in overrides:
+            self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+        for name, default in DEFAULTS.items():
+            value = check(name, overrides.get(name, default))
+            lo, hi = RANGES[name]
+            desc = ParameterDescriptor(
+                description=f"{name}, allowed [{lo:g}, {hi:g}]", dynamic_typing=True,
+                floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
+            self.declare_parameter(name, value, desc, ignore_override=True)
+        self.trigger_frec = float(self.get_parameter("trigger_frec").value)
+        self.cpap_cmh2o = float(self.get_parameter("cpap_cmh2o").value)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.triggered_at: float | None = None
+        self.failure_logged = False
+        self.breaths = 0
+        self.pub = self.create_publisher(Float64, "cpap_pressure", _qos.COMMAND_QOS)
+        self.create_subscription(BreathMetrics, "breath", self._on_breath, _qos.BREATH_QOS)
+        self.get_logger().info(
+            f"waiting for F_rec,EI < {self.trigger_frec:g} on {self.resolve_topic_name('breath')}"
+            f" to apply {self.cpap_cmh2o:g} cmH2O on {self.pub.topic_name} "
+            f"(use_sim_time {self.get_parameter('use_sim_time').value})")
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        values: dict[str, float] = {}
+        try:
+            for prm in params:
+                if prm.name in DEFAULTS:
+                    values[prm.name] = check(prm.name, prm.value)
+        except ControllerParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.trigger_frec = values.get("trigger_frec", self.trigger_frec)
+        self.cpap_cmh2o = values.get("cpap_cmh2o", self.cpap_cmh2o)
+        return SetParametersResult(successful=True)
+
+    def _on_breath(self, msg: BreathMetrics) -> None:
+        self.breaths += 1
+        if msg.failed and not self.failure_logged:
+            self.failure_logged = True
+            self.get_logger().warning(
+                f"patient failure reported at breath {msg.breath_index} "
+                f"(t = {msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9:.1f} s)")
+        if self.triggered_at is not None or not msg.f_rec_ei < self.trigger_frec:
+            return
+        self.pub.publish(Float64(data=self.cpap_cmh2o))
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.triggered_at = t
+        self.get_logger().info(
+            f"F_rec,EI = {msg.f_rec_ei:.4f} < {self.trigger_frec:g} at breath "
+            f"{msg.breath_index} (t = {t:.2f} s = {t / 3600:.4f} h): applying CPAP "
+            f"{self.cpap_cmh2o:g} cmH2O")
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point ``cpap_controller_node``."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node: CpapController | None = None
+    stop = threading.Event()
+    try:
+        try:
+            node = CpapController()
+        except ControllerParameterError as exc:
+            print(f"[cpap_controller] invalid parameter: {exc}", file=sys.stderr, flush=True)
+            return 2
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except ExternalShutdownException:
+                break
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
