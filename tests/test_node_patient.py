@@ -31,9 +31,6 @@ from test_node_support import (
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
-from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
-from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
@@ -87,21 +84,8 @@ class Live:
 
     def set_params(self, **values: Any) -> list[Any]:
         """Call the patient's set_parameters service; return the results."""
-        msgs = []
-        for name, value in values.items():
-            pv = ParameterValue()
-            if isinstance(value, bool):
-                pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
-            elif isinstance(value, int):
-                pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
-            elif isinstance(value, float):
-                pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
-            else:
-                pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
-            msgs.append(ParameterMsg(name=name, value=pv))
-        resp = self.client.call(SetParameters, "/patient/set_parameters",
-                                SetParameters.Request(parameters=msgs), proc=self.proc)
-        return list(resp.results)
+        assert self.proc.poll() is None
+        return self.client.set_params("/patient", **values)
 
 
 @pytest.fixture(scope="module")

@@ -174,6 +174,28 @@ class RosClient:
         assert resp.success, resp.message
         return resp
 
+    def set_params(self, node: str, **values: Any) -> list[Any]:
+        """Call ``<node>/set_parameters``; return the SetParametersResult list."""
+        from rcl_interfaces.msg import Parameter as ParameterMsg
+        from rcl_interfaces.msg import ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        msgs = []
+        for name, value in values.items():
+            pv = ParameterValue()
+            if isinstance(value, bool):
+                pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
+            elif isinstance(value, int):
+                pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+            elif isinstance(value, float):
+                pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+            else:
+                pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
+            msgs.append(ParameterMsg(name=name, value=pv))
+        resp = self.call(SetParameters, f"{node}/set_parameters",
+                         SetParameters.Request(parameters=msgs))
+        return list(resp.results)
+
     def topic_types(self) -> dict[str, list[str]]:
         return dict(self.node.get_topic_names_and_types())
 
