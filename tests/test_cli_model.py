@@ -1,0 +1,112 @@
+"""The ``preterm-lung`` console script: model commands, JSON contracts, errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from preterm_lung_sim.model.patient import Patient
+from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
+from preterm_lung_sim.model.steady_state import KEYS
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = Path(sys.executable).parent / "preterm-lung"
+
+
+def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    command = [str(SCRIPT)] if SCRIPT.exists() else [sys.executable, "-m",
+                                                      "preterm_lung_sim.cli.main"]
+    return subprocess.run([*command, *args], capture_output=True, text=True, timeout=timeout,
+                          cwd=REPO)
+
+
+def test_console_script_is_installed_in_the_venv() -> None:
+    assert SCRIPT.exists(), "make setup installs preterm-lung into .venv/bin"
+
+
+def test_steady_state_json_keys_exactly() -> None:
+    out = cli("steady-state", "config/high_cw.yaml", "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert list(result) == list(KEYS)
+    assert result["tidal_volume_ml"] == pytest.approx(6.0, rel=0.1)
+
+
+def test_simulate_json_matches_in_process_patient() -> None:
+    out = cli("simulate", "s3", "--json", "--max-hours", "2")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert set(result) == {"scenario", "rate", "apnea", "ttf_hours", "breaths",
+                           "simulated_hours", "wall_s"}
+    patient = Patient(scenario_params(TABLE5["s3"], "constant"))
+    patient.run(2.0)
+    assert result["scenario"] == "s3" and result["rate"] == "constant"
+    assert result["apnea"] is False
+    assert result["ttf_hours"] == pytest.approx(patient.failure_time_s / 3600.0, rel=1e-12)
+    assert result["breaths"] == patient.breath_index
+
+
+def test_simulate_variable_rate_with_apnea_and_yaml_scenario(tmp_path: Path) -> None:
+    scenario = tmp_path / "mine.yaml"
+    scenario.write_text("/**:\n  ros__parameters:\n    preset: high_cw\n"
+                        "    volume_loss:\n      gain: 0.2\n")
+    out = cli("simulate", str(scenario), "--rate", "variable", "--apnea", "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["rate"] == "variable" and result["apnea"] is True
+    assert result["ttf_hours"] is not None and result["ttf_hours"] < 0.3
+
+
+def test_simulate_reports_no_failure_as_null() -> None:
+    out = cli("simulate", "s1", "--max-hours", "0.01", "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["ttf_hours"] is None
+    assert result["simulated_hours"] == pytest.approx(0.01, abs=1e-3)
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (("simulate", "s99"), "unknown scenario 's99'"),
+    (("steady-state", "no/such.yaml"), "cannot read"),
+    (("simulate", "s3", "--max-hours", "-1"), "--max-hours"),
+    (("table5", "--scenarios", "s0"), "s0"),
+])
+def test_errors_are_one_line_exit_2(args: tuple[str, ...], needle: str) -> None:
+    out = cli(*args)
+    assert out.returncode == 2
+    assert needle in out.stderr
+    assert "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_bad_value_in_yaml_is_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    chest_wall:\n      d_w_cmh2o: -2.0\n")
+    out = cli("steady-state", str(bad))
+    assert out.returncode == 2
+    assert "chest_wall.d_w_cmh2o" in out.stderr and "-2.0" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_table5_subset_json() -> None:
+    out = cli("table5", "--scenarios", "s3", "s4", "--json", "--jobs", "2")
+    assert out.returncode == 0, out.stderr
+    cells = json.loads(out.stdout)["cells"]
+    assert [(c["scenario"], c["variant"]) for c in cells] == [
+        (s, v) for s in ("s3", "s4") for v in ("constant", "variable", "variable_apnea")]
+    for c in cells:
+        assert c["ratio"] == pytest.approx(c["ttf_hours"] / c["paper_hours"])
+
+
+def test_stability_json() -> None:
+    out = cli("stability", "--json")
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(out.stdout)
+    nominal = rows[0]
+    assert nominal["parameter"] == "nominal" and nominal["stable"] is True
+    assert len(nominal["eigenvalues"]) == 4
+    assert len(rows) == 1 + 2 * 20
