@@ -26,8 +26,14 @@ def main() -> None:
         result = {}
         for compression in ("zstd", "none"):
             t0 = time.perf_counter()
-            writer = write_synthetic_bag(root / compression, duration_s=seconds, rate_hz=100.0, period_s=1.0,
-                                         decline_per_s=0.5 / seconds, compression=compression)
+            writer = write_synthetic_bag(
+                root / compression,
+                duration_s=seconds,
+                rate_hz=100.0,
+                period_s=1.0,
+                decline_per_s=0.5 / seconds,
+                compression=compression,
+            )
             wall = time.perf_counter() - t0
             size = writer.mcap_path.stat().st_size
             result[compression] = {

@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src" / "preterm_lung_sim"))
 
 from preterm_lung_sim.recording.analysis import analyze_bag
 from preterm_lung_sim.recording.bag_reader import open_bag
@@ -58,6 +55,11 @@ def test_plots(bags: dict[str, Path], tmp_path: Path) -> None:
     r = analyze_bag(bags["full"])
     paths = make_plots(r, open_bag(bags["full"]), tmp_path / "figs")
     names = sorted(p.name for p in paths)
-    assert names == ["fig2_pv_curves.png", "fig3_waveforms.png", "fig4_volumes.png", "fig5_compliance.png"]
+    assert names == [
+        "fig2_pv_curves.png",
+        "fig3_waveforms.png",
+        "fig4_volumes.png",
+        "fig5_compliance.png",
+    ]
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000

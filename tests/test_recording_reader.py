@@ -10,14 +10,13 @@ import time
 from pathlib import Path
 
 import pytest
-
-SRC = Path(__file__).resolve().parents[1] / "src" / "preterm_lung_sim"
-sys.path.insert(0, str(SRC))
-
 from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
+
 from preterm_lung_sim.recording.bag_reader import BagError, open_bag
 from preterm_lung_sim.recording.bag_writer import BagWriter
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "preterm_lung_sim"
 
 
 def _write(bag_dir: Path, n: int = 3000) -> Path:
@@ -30,7 +29,9 @@ def _write(bag_dir: Path, n: int = 3000) -> Path:
 def _chunk_starts(path: Path) -> list[tuple[int, int, int]]:
     with open(path, "rb") as fp:
         summary = make_reader(fp).get_summary()
-    return [(c.chunk_start_offset, c.chunk_length, c.message_start_time) for c in summary.chunk_indexes]
+    return [
+        (c.chunk_start_offset, c.chunk_length, c.message_start_time) for c in summary.chunk_indexes
+    ]
 
 
 @pytest.mark.parametrize("which", [1, 5, -1])

@@ -2,25 +2,20 @@
 
 from __future__ import annotations
 
-import os
-import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", "163")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src" / "preterm_lung_sim"))
-
 rclpy = pytest.importorskip("rclpy")
 std_msgs = pytest.importorskip("std_msgs.msg")
 rosgraph_msgs = pytest.importorskip("rosgraph_msgs.msg")
 
-from preterm_lung_sim.recording.bag_reader import open_bag
-from preterm_lung_sim.recording.synthetic import write_synthetic_bag
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+
+from preterm_lung_sim.recording.bag_reader import open_bag  # noqa: E402
+from preterm_lung_sim.recording.synthetic import write_synthetic_bag  # noqa: E402
 
 
 def _spin_for(executor: SingleThreadedExecutor, seconds: float) -> None:
@@ -30,21 +25,26 @@ def _spin_for(executor: SingleThreadedExecutor, seconds: float) -> None:
 
 
 def test_record_and_replay(tmp_path: Path) -> None:
+    from rclpy.parameter import Parameter
+
     from preterm_lung_sim.nodes.recorder_node import RecorderNode
     from preterm_lung_sim.nodes.replay_node import replay
     from preterm_lung_sim.recording.ros_types import subscription_qos
-    from rclpy.parameter import Parameter
 
     rclpy.init()
     try:
-        recorder = RecorderNode(parameter_overrides=[
-            Parameter("record_path", value=str(tmp_path / "rec")),
-            Parameter("topics", value=["flow", "/clock", "cpap_pressure"]),
-        ])
+        recorder = RecorderNode(
+            parameter_overrides=[
+                Parameter("record_path", value=str(tmp_path / "rec")),
+                Parameter("topics", value=["flow", "/clock", "cpap_pressure"]),
+            ]
+        )
         pub_node = rclpy.create_node("test_pub")
         flow = pub_node.create_publisher(std_msgs.Float64, "/flow", 10)
         clock = pub_node.create_publisher(rosgraph_msgs.Clock, "/clock", subscription_qos("/clock"))
-        cpap = pub_node.create_publisher(std_msgs.Float64, "/cpap_pressure", subscription_qos("/cpap_pressure"))
+        cpap = pub_node.create_publisher(
+            std_msgs.Float64, "/cpap_pressure", subscription_qos("/cpap_pressure")
+        )
         ex = SingleThreadedExecutor()
         ex.add_node(recorder)
         ex.add_node(pub_node)
@@ -72,16 +72,28 @@ def test_record_and_replay(tmp_path: Path) -> None:
         assert bag.qos_profiles["/cpap_pressure"][0]["durability"] == "transient_local"
 
         # replay a synthetic 2 s bag at 2x, check count and timing
-        write_synthetic_bag(tmp_path / "syn", duration_s=2.0, rate_hz=50.0, floats=False,
-                            breaths=False, commands=False)
+        write_synthetic_bag(
+            tmp_path / "syn",
+            duration_s=2.0,
+            rate_hz=50.0,
+            floats=False,
+            breaths=False,
+            commands=False,
+        )
         got: list[float] = []
         sub_node = rclpy.create_node("test_sub")
-        sub_node.create_subscription(rosgraph_msgs.Clock, "/clock", lambda m: got.append(time.monotonic()),
-                                     subscription_qos("/clock"))
+        sub_node.create_subscription(
+            rosgraph_msgs.Clock,
+            "/clock",
+            lambda m: got.append(time.monotonic()),
+            subscription_qos("/clock"),
+        )
         sub_ex = SingleThreadedExecutor()
         sub_ex.add_node(sub_node)
         stop = threading.Event()
-        th = threading.Thread(target=lambda: [sub_ex.spin_once(timeout_sec=0.01) for _ in iter(stop.is_set, True)])
+        th = threading.Thread(
+            target=lambda: [sub_ex.spin_once(timeout_sec=0.01) for _ in iter(stop.is_set, True)]
+        )
         th.start()
         play_node = rclpy.create_node("replay_node_test")
         try:

@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 import math
-import sys
 import tracemalloc
 from pathlib import Path
 
 import pytest
 import yaml
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src" / "preterm_lung_sim"))
-
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+
 from preterm_lung_sim.recording.bag_reader import open_bag
 from preterm_lung_sim.recording.bag_writer import BagWriter, RecordingError
 from preterm_lung_sim.recording.definitions import TOPIC_TYPES, schema_text
@@ -41,8 +38,17 @@ def _write_sample(bag_dir: Path, n: int = 500) -> list[dict]:
         w.write_dict(
             "/diagnostics",
             0,
-            {"header": _stamp(0), "status": [{"level": 1, "name": "patient", "message": "ok",
-                                               "values": [{"key": "k", "value": "v"}]}]},
+            {
+                "header": _stamp(0),
+                "status": [
+                    {
+                        "level": 1,
+                        "name": "patient",
+                        "message": "ok",
+                        "values": [{"key": "k", "value": "v"}],
+                    }
+                ],
+            },
         )
     return states
 
@@ -68,7 +74,7 @@ def test_round_trip(tmp_path: Path) -> None:
     assert bag.metadata["parameters"] == {"gamma": "0.95"}
     got = [(t, m) for _, t, m in bag.messages(["/state"])]
     assert len(got) == len(states)
-    for (log_ns, msg), ref in zip(got, states):
+    for (log_ns, msg), ref in zip(got, states, strict=True):
         assert msg.header.stamp.sec * NS + msg.header.stamp.nanosec == log_ns
         assert msg.v_a_ml == pytest.approx(ref["v_a_ml"])
         assert msg.breath_index == ref["breath_index"]
@@ -77,7 +83,7 @@ def test_round_trip(tmp_path: Path) -> None:
     qos = bag.qos_profiles
     assert qos["/cpap_pressure"][0]["durability"] == "transient_local"
     assert qos["/clock"][0]["reliability"] == "best_effort"
-    assert qos["/state"][0]["depth"] == 10
+    assert qos["/state"][0]["depth"] == 100
 
 
 def test_independent_mcap_decoder(tmp_path: Path) -> None:
@@ -93,18 +99,37 @@ def test_independent_mcap_decoder(tmp_path: Path) -> None:
 
 def test_metadata_yaml(tmp_path: Path) -> None:
     _write_sample(tmp_path / "b", n=300)
-    info = yaml.safe_load((tmp_path / "b" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    info = yaml.safe_load((tmp_path / "b" / "metadata.yaml").read_text())[
+        "rosbag2_bagfile_information"
+    ]
     assert info["version"] == 9 and info["storage_identifier"] == "mcap"
-    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
-    assert counts == {"/state": 300, "/flow": 300, "/clock": 300, "/cpap_pressure": 1, "/diagnostics": 1}
+    counts = {
+        t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]
+    }
+    assert counts == {
+        "/state": 300,
+        "/flow": 300,
+        "/clock": 300,
+        "/cpap_pressure": 1,
+        "/diagnostics": 1,
+    }
     assert info["message_count"] == sum(counts.values())
     assert info["relative_file_paths"] == ["b_0.mcap"]
     assert info["files"][0]["message_count"] == info["message_count"]
     assert info["duration"]["nanoseconds"] == 299 * 10_000_000
     assert info["starting_time"]["nanoseconds_since_epoch"] == 0
     profile = info["topics_with_message_count"][0]["topic_metadata"]["offered_qos_profiles"][0]
-    assert set(profile) == {"history", "depth", "reliability", "durability", "deadline", "lifespan",
-                            "liveliness", "liveliness_lease_duration", "avoid_ros_namespace_conventions"}
+    assert set(profile) == {
+        "history",
+        "depth",
+        "reliability",
+        "durability",
+        "deadline",
+        "lifespan",
+        "liveliness",
+        "liveliness_lease_duration",
+        "avoid_ros_namespace_conventions",
+    }
 
 
 def test_construction_errors(tmp_path: Path) -> None:

@@ -99,8 +99,11 @@ class RecorderNode(Node):
                 continue
             self._types[topic] = msgtype
             self._subs[topic] = self.create_subscription(
-                cls, topic, lambda data, t=topic: self._on_message(t, data),
-                subscription_qos(topic), raw=True,
+                cls,
+                topic,
+                lambda data, t=topic: self._on_message(t, data),
+                subscription_qos(topic),
+                raw=True,
             )
         self._pending = still
 

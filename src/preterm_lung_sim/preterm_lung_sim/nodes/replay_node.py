@@ -39,7 +39,9 @@ class _Replayer:
                 node.get_logger().warning(f"cannot import {bag.topics[topic]}; skipping {topic}")
                 continue
             profiles = qos.get(topic) or [None]
-            self.publishers[topic] = node.create_publisher(cls, topic, dict_to_profile(profiles[0], topic))
+            self.publishers[topic] = node.create_publisher(
+                cls, topic, dict_to_profile(profiles[0], topic)
+            )
         self.has_clock = "/clock" in self.publishers
         self.clock_pub = None if self.has_clock else self._clock_publisher()
         self._last_clock_ns: int | None = None
@@ -47,7 +49,9 @@ class _Replayer:
     def _clock_publisher(self) -> Any:
         from preterm_lung_sim.recording.ros_types import message_class, subscription_qos
 
-        return self.node.create_publisher(message_class(CLOCK), "/clock", subscription_qos("/clock"))
+        return self.node.create_publisher(
+            message_class(CLOCK), "/clock", subscription_qos("/clock")
+        )
 
     def _publish_clock(self, log_ns: int) -> None:
         if self.clock_pub is None:
@@ -125,9 +129,13 @@ def replay(
 
 def build_parser() -> argparse.ArgumentParser:
     """Argument parser of ``preterm-lung replay``."""
-    parser = argparse.ArgumentParser(prog="preterm-lung replay", description="Replay a recorded bag.")
+    parser = argparse.ArgumentParser(
+        prog="preterm-lung replay", description="Replay a recorded bag."
+    )
     parser.add_argument("bag", help="bag directory or .mcap file")
-    parser.add_argument("--rate", type=float, default=1.0, help="playback rate factor (default 1.0)")
+    parser.add_argument(
+        "--rate", type=float, default=1.0, help="playback rate factor (default 1.0)"
+    )
     parser.add_argument("--loop", action="store_true", help="replay until interrupted")
     parser.add_argument("--topics", nargs="+", default=None, help="only these topics")
     return parser

@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from .bag_reader import Bag, open_bag
+from .bag_reader import Bag, ChunkView, open_bag
+from .cdr import decode_records, layout_from_schema
 
 FAILURE_LOSS = 0.9
 N_WAVE_BREATHS = 5
@@ -82,6 +83,7 @@ class AnalysisResult:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     waveforms_first: dict[str, np.ndarray] = field(default_factory=dict)
     waveforms_last: dict[str, np.ndarray] = field(default_factory=dict)
+    problem: str | None = None
 
     @property
     def breaths(self) -> int:
@@ -107,6 +109,7 @@ class AnalysisResult:
         return {
             "bag": self.bag,
             "truncated": self.truncated,
+            "problem": self.problem,
             "source": self.source,
             "breaths": self.breaths,
             "simulated_hours": self.simulated_hours,
@@ -136,8 +139,98 @@ def _maybe_json(value: str) -> Any:
     return value
 
 
+class _Columns:
+    """Decode chosen fields of one topic from chunk views into numpy columns.
+
+    Fixed-layout messages (per the bag's own schema) are decoded in bulk with
+    numpy (:func:`.cdr.decode_records`); anything else falls back to the
+    ``mcap_ros2`` dynamic decoder, message by message.  Missing fields are NaN.
+    """
+
+    def __init__(self, bag: Bag, topic: str, fields: tuple[str, ...]) -> None:
+        self.bag, self.topic, self.fields = bag, topic, fields
+        self.channel_ids = bag.channel_ids(topic)
+        schema = bag.schema_of(topic)
+        self.layout = None
+        if schema is not None:
+            text = schema.data.decode("utf-8", errors="replace")
+            self.layout = layout_from_schema(schema.name, text)
+        self._names = set(self.layout.names()) if self.layout else set()
+        self._decoder: Any = None
+
+    def read(self, view: ChunkView) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
+        """(log times, {field: values}) of this topic's messages in ``view`` (None if none)."""
+        parts = [view.index[c] for c in self.channel_ids if c in view.index]
+        if not parts:
+            return None
+        rows = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        if len(rows) == 0:
+            return None
+        times = rows[:, 0]
+        decoded = decode_records(view.data, rows[:, 1], self.layout) if self.layout else None
+        if decoded is not None:
+            nan = np.full(len(rows), np.nan)
+            cols = {f: decoded[f].astype(float) if f in self._names else nan for f in self.fields}
+            return times, cols
+        return times, self._slow(view, rows[:, 1])
+
+    def _slow(self, view: ChunkView, offsets: np.ndarray) -> dict[str, np.ndarray]:
+        if self._decoder is None:
+            self._decoder = self.bag._decoder(self.topic)
+        values = {f: np.empty(len(offsets)) for f in self.fields}
+        for i, off in enumerate(offsets.tolist()):
+            msg = self._decoder(view.payload(off))
+            for f in self.fields:
+                values[f][i] = _field(msg, f)
+        return values
+
+
+def _field(msg: Any, dotted: str) -> float:
+    value: Any = msg
+    for part in dotted.split("."):
+        value = getattr(value, part, None)
+        if value is None:
+            return np.nan
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return np.nan
+
+
+def stamps_s(cols: dict[str, np.ndarray], log_ns: np.ndarray) -> np.ndarray:
+    """``header.stamp`` in seconds, or the log time where the stamp is zero/missing."""
+    sec = cols.get("header.stamp.sec")
+    if sec is None:
+        return log_ns * 1e-9
+    value = sec + cols["header.stamp.nanosec"] * 1e-9
+    bad = ~(value > 0.0)
+    if np.any(bad):
+        value = np.where(bad, log_ns * 1e-9, value)
+    return value
+
+
+STATE_COLUMNS = (
+    "header.stamp.sec",
+    "header.stamp.nanosec",
+    "breath_index",
+    "p_ao_cmh2o",
+    "volume_ml",
+    "v_a_ml",
+    "p_el_cmh2o",
+    "f_rec",
+    *WAVE_FIELDS,
+)
+BREATH_COLUMNS = (
+    "header.stamp.sec",
+    "header.stamp.nanosec",
+    "start_time_s",
+    "duration_s",
+    *(f for f in BREATH_FIELDS if f != "t_end_s"),
+)
+
+
 class _StateBreaths:
-    """Streaming per-breath metrics recomputed from ``/state`` samples."""
+    """Streaming per-breath metrics recomputed from ``/state`` samples (column batches)."""
 
     def __init__(self) -> None:
         self.rows: list[dict[str, float]] = []
@@ -145,24 +238,51 @@ class _StateBreaths:
         self._cur: dict[str, float] | None = None
         self._p_ao: float | None = None
 
-    def add(self, t: float, msg: Any) -> None:
-        index = int(msg.breath_index)
+    def add(self, t: np.ndarray, cols: dict[str, np.ndarray]) -> None:
+        index = cols["breath_index"]
+        p_ao = cols["p_ao_cmh2o"]
+        prev = np.concatenate(([self._p_ao if self._p_ao is not None else p_ao[0]], p_ao[:-1]))
+        for i in np.flatnonzero(np.abs(p_ao - prev) > 1e-6).tolist():
+            self.events.append(Event(float(t[i]), "cpap", float(p_ao[i]), float(prev[i])))
+        self._p_ao = float(p_ao[-1])
+        cuts = np.flatnonzero(np.diff(index) != 0) + 1
+        bounds = [0, *cuts.tolist(), len(index)]
+        vol = cols["volume_ml"]
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            self._segment(t, cols, vol, a, b, int(index[a]))
+
+    def _segment(
+        self,
+        t: np.ndarray,
+        cols: dict[str, np.ndarray],
+        vol: np.ndarray,
+        a: int,
+        b: int,
+        index: int,
+    ) -> None:
         cur = self._cur
         if cur is None or index != cur["breath_index"]:
             self._finish()
             cur = self._cur = {"breath_index": index, "vmax": -np.inf, "vmin": np.inf}
-        cur["t_end_s"] = t
-        cur["p_ao_cmh2o"] = msg.p_ao_cmh2o
-        if self._p_ao is not None and abs(msg.p_ao_cmh2o - self._p_ao) > 1e-6:
-            self.events.append(Event(t, "cpap", float(msg.p_ao_cmh2o), self._p_ao))
-        self._p_ao = float(msg.p_ao_cmh2o)
+        seg = vol[a:b]
+        hi, lo = a + int(np.argmax(seg)), a + int(np.argmin(seg))
+        cur["t_end_s"] = float(t[b - 1])
+        cur["p_ao_cmh2o"] = float(cols["p_ao_cmh2o"][b - 1])
         # R_u in the state is the flow-dependent total; the commanded R_u,m is unknown here.
         cur["larynx_resistance_cmh2o_s_l"] = np.nan
-        v = msg.volume_ml
-        if v > cur["vmax"]:
-            cur.update(vmax=v, va_ei=msg.v_a_ml, pel_ei=msg.p_el_cmh2o, f_rec_ei=msg.f_rec)
-        if v < cur["vmin"]:
-            cur.update(vmin=v, va_ee=msg.v_a_ml, pel_ee=msg.p_el_cmh2o)
+        if vol[hi] > cur["vmax"]:
+            cur.update(
+                vmax=float(vol[hi]),
+                va_ei=float(cols["v_a_ml"][hi]),
+                pel_ei=float(cols["p_el_cmh2o"][hi]),
+                f_rec_ei=float(cols["f_rec"][hi]),
+            )
+        if vol[lo] < cur["vmin"]:
+            cur.update(
+                vmin=float(vol[lo]),
+                va_ee=float(cols["v_a_ml"][lo]),
+                pel_ee=float(cols["p_el_cmh2o"][lo]),
+            )
 
     def _finish(self) -> None:
         cur = self._cur
@@ -188,6 +308,10 @@ class _StateBreaths:
         )
         self._cur = None
 
+    @property
+    def started(self) -> bool:
+        return bool(self.rows) or self._cur is not None
+
     def finish(self, drop_last: bool) -> list[dict[str, float]]:
         """Close the open breath (dropped if incomplete, i.e. at the end of the bag)."""
         if drop_last:
@@ -201,28 +325,32 @@ class _Waveforms:
 
     def __init__(self, n: int = N_WAVE_BREATHS) -> None:
         self.n = n
-        self.first: list[tuple] = []
+        self.first: list[np.ndarray] = []
         self.first_breaths: list[int] = []
-        self.last: deque[list[tuple]] = deque(maxlen=n + 1)
+        self.last: deque[list[np.ndarray]] = deque(maxlen=n + 1)
         self._last_index: int | None = None
 
-    def add(self, t: float, msg: Any) -> None:
-        index = int(msg.breath_index)
-        row = (t, index) + tuple(float(getattr(msg, f)) for f in WAVE_FIELDS)
-        if index not in self.first_breaths and len(self.first_breaths) < self.n:
-            self.first_breaths.append(index)
-        if index in self.first_breaths:
-            self.first.append(row)
-        if index != self._last_index:
-            self.last.append([])
-            self._last_index = index
-        self.last[-1].append(row)
+    def add(self, t: np.ndarray, cols: dict[str, np.ndarray]) -> None:
+        index = cols["breath_index"]
+        table = np.column_stack([t, index, *(cols[f] for f in WAVE_FIELDS)])
+        cuts = np.flatnonzero(np.diff(index) != 0) + 1
+        bounds = [0, *cuts.tolist(), len(index)]
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            breath = int(index[a])
+            if breath not in self.first_breaths and len(self.first_breaths) < self.n:
+                self.first_breaths.append(breath)
+            if breath in self.first_breaths:
+                self.first.append(table[a:b])
+            if breath != self._last_index:
+                self.last.append([])
+                self._last_index = breath
+            self.last[-1].append(table[a:b])
 
     @staticmethod
-    def _arrays(rows: list[tuple]) -> dict[str, np.ndarray]:
-        if not rows:
+    def _arrays(parts: list[np.ndarray]) -> dict[str, np.ndarray]:
+        if not parts:
             return {}
-        data = np.asarray(rows, dtype=float)
+        data = np.concatenate(parts)
         out = {"t_s": data[:, 0], "breath_index": data[:, 1]}
         for i, name in enumerate(WAVE_FIELDS):
             out[name] = data[:, 2 + i]
@@ -233,19 +361,20 @@ class _Waveforms:
         groups = list(self.last)
         if len(groups) > self.n:
             groups = groups[:-1]  # the breath in progress at the end is incomplete
-        last_rows = [row for group in groups[-self.n :] for row in group]
-        return self._arrays(self.first), self._arrays(last_rows)
+        last_parts = [part for group in groups[-self.n :] for part in group]
+        return self._arrays(self.first), self._arrays(last_parts)
 
 
-def _breath_row(t_log: int, msg: Any) -> dict[str, float]:
-    """Series row from a BreathMetrics message."""
-    t_end = float(msg.start_time_s + msg.duration_s)
-    if t_end <= 0.0:
-        t_end = stamp_s(msg, t_log)
-    row = {name: float(getattr(msg, name, np.nan)) for name in BREATH_FIELDS if name != "t_end_s"}
-    row["t_end_s"] = t_end
-    row["failed"] = float(bool(msg.failed))
-    return row
+def _breath_rows(log_ns: np.ndarray, cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Series columns from a batch of BreathMetrics messages."""
+    t_end = cols["start_time_s"] + cols["duration_s"]
+    bad = ~(t_end > 0.0)
+    if np.any(bad):
+        t_end = np.where(bad, stamps_s(cols, log_ns), t_end)
+    out = {name: cols[name] for name in BREATH_FIELDS if name not in ("t_end_s", "failed")}
+    out["t_end_s"] = t_end
+    out["failed"] = (cols["failed"] != 0).astype(float)
+    return out
 
 
 def _command_events(samples: list[tuple[float, str, float]]) -> list[Event]:
@@ -269,12 +398,18 @@ def _series_events(series: dict[str, np.ndarray]) -> list[Event]:
         if values is None or len(values) < 2:
             continue
         changed = np.nonzero(np.abs(np.diff(values)) > 1e-9)[0] + 1
-        events += [Event(float(times[i]), kind, float(values[i]), float(values[i - 1])) for i in changed]
+        events += [
+            Event(float(times[i]), kind, float(values[i]), float(values[i - 1])) for i in changed
+        ]
     return sorted(events, key=lambda e: e.time_s)
 
 
 def _to_series(rows: list[dict[str, float]]) -> dict[str, np.ndarray]:
     return {name: np.array([r[name] for r in rows], dtype=float) for name in BREATH_FIELDS}
+
+
+def _concat_series(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {name: np.concatenate([p[name] for p in parts]).astype(float) for name in BREATH_FIELDS}
 
 
 def _ttf_hours(series: dict[str, np.ndarray]) -> float | None:
@@ -290,27 +425,46 @@ def analyze_bag(path: str | Path, bag: Bag | None = None) -> AnalysisResult:
     state_topic = _find(topics, "/state")
     breath_topic = _find(topics, "/breath")
     command_topics = {_find(topics, t): k for t, k in EVENT_TOPICS.items() if _find(topics, t)}
-    wanted = [t for t in (state_topic, breath_topic, *command_topics) if t]
-    rows: list[dict[str, float]] = []
+    readers: dict[str, _Columns] = {}
+    if breath_topic:
+        readers[breath_topic] = _Columns(bag, breath_topic, BREATH_COLUMNS)
+    if state_topic:
+        readers[state_topic] = _Columns(bag, state_topic, STATE_COLUMNS)
+    for topic in command_topics:
+        readers[topic] = _Columns(bag, topic, ("data",))
+    breath_parts: list[dict[str, np.ndarray]] = []
     state = _StateBreaths()
     waves = _Waveforms()
     commands: list[tuple[float, str, float]] = []
     t_min, t_max = None, None
-    for topic, log_time, msg in bag.messages(wanted):
-        t_min = log_time if t_min is None else min(t_min, log_time)
-        t_max = log_time if t_max is None else max(t_max, log_time)
-        if topic == breath_topic:
-            rows.append(_breath_row(log_time, msg))
-        elif topic == state_topic:
-            t = stamp_s(msg, log_time)
-            waves.add(t, msg)
-            state.add(t, msg)
-        else:
-            commands.append((log_time * 1e-9, command_topics[topic], float(msg.data)))
-    source = "breath" if rows else ("state" if state.rows or state._cur else "none")
-    if not rows:
-        rows = state.finish(drop_last=True)
-    series = _to_series(rows)
+    for view in bag.iter_chunks(list(readers)):
+        for topic, reader in readers.items():
+            got = reader.read(view)
+            if got is None:
+                continue
+            log_ns, cols = got
+            lo, hi = int(log_ns.min()), int(log_ns.max())
+            t_min = lo if t_min is None else min(t_min, lo)
+            t_max = hi if t_max is None else max(t_max, hi)
+            if topic == breath_topic:
+                breath_parts.append(_breath_rows(log_ns, cols))
+            elif topic == state_topic:
+                t = stamps_s(cols, log_ns)
+                waves.add(t, cols)
+                if not breath_parts:
+                    state.add(t, cols)
+            else:
+                kind = command_topics[topic]
+                commands += [
+                    (ns * 1e-9, kind, float(v))
+                    for ns, v in zip(log_ns.tolist(), cols["data"].tolist(), strict=True)
+                ]
+    if breath_parts:
+        source = "breath"
+        series = _concat_series(breath_parts)
+    else:
+        source = "state" if state.started else "none"
+        series = _to_series(state.finish(drop_last=True))
     if commands:
         events = _command_events(commands)
     elif source == "state":
@@ -330,6 +484,7 @@ def analyze_bag(path: str | Path, bag: Bag | None = None) -> AnalysisResult:
         metadata=bag.metadata,
         waveforms_first=first,
         waveforms_last=last,
+        problem=bag.problem,
     )
 
 

@@ -17,12 +17,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
 import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Header, Metadata, Schema
+from mcap.records import Channel, Chunk, ChunkIndex, Header, Metadata, Schema
 from mcap.stream_reader import get_chunk_data_stream
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap_ros2.decoder import DecoderFactory
@@ -31,6 +32,8 @@ from .qos import parse_profiles
 
 MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 _MAX_RECORD = 1 << 31
+_CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
+_MSG_DATA = 9 + 22  # record header + channel/sequence/log/publish
 
 
 class BagError(RuntimeError):
@@ -47,6 +50,23 @@ class _Scan:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: bool = False
     footer: bool = False
+
+
+@dataclass
+class ChunkView:
+    """Decompressed records of one chunk and where the wanted messages are.
+
+    ``index`` maps channel id -> int64 array (n, 2) of (log time, offset of the
+    message *record* in ``data``), in file order.  The message payload of a
+    record at ``off`` is ``data[off + 31 : off + 9 + length]``.
+    """
+
+    data: bytes
+    index: dict[int, np.ndarray]
+
+    def payload(self, offset: int) -> bytes:
+        (length,) = struct.unpack_from("<Q", self.data, offset + 1)
+        return self.data[offset + _MSG_DATA : offset + 9 + length]
 
 
 class _Truncated(Exception):
@@ -81,27 +101,119 @@ def _parse(cls: Any, body: bytes, *extra: Any) -> Any:
 
 
 def _chunk_payload(body: bytes) -> bytes:
-    """Decompress a chunk record body and verify its CRC."""
-    chunk: Chunk = _parse(Chunk, body)
-    stream, size = get_chunk_data_stream(chunk, validate_crc=False)
-    data = stream.read(size) if size else b""
-    if len(data) != chunk.uncompressed_size:
+    """Decompress a chunk record body and verify its size and CRC."""
+    if len(body) < _CHUNK_FIXED.size:
         raise _Truncated()
-    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+    _start, _end, size, crc, clen = _CHUNK_FIXED.unpack_from(body, 0)
+    pos = _CHUNK_FIXED.size
+    compression = body[pos : pos + clen].decode()
+    pos += clen
+    (dlen,) = struct.unpack_from("<Q", body, pos)
+    pos += 8
+    raw = body[pos : pos + dlen]
+    if len(raw) != dlen:
+        raise _Truncated()
+    if compression == "":
+        data = bytes(raw)
+    elif compression in ("zstd", "lz4"):
+        stream, n = get_chunk_data_stream(
+            Chunk(
+                compression=compression,
+                data=raw,
+                message_end_time=0,
+                message_start_time=0,
+                uncompressed_crc=0,
+                uncompressed_size=size,
+            ),
+            validate_crc=False,
+        )
+        data = stream.read(n) if n else b""
+    else:
+        raise BagError(f"unsupported chunk compression {compression!r}")
+    if len(data) != size:
+        raise _Truncated()
+    if crc and zlib.crc32(data) != crc:
         raise _Truncated()
     return data
 
 
-def _inner_records(data: bytes) -> Iterator[tuple[int, int, int]]:
-    """Yield ``(opcode, start, end)`` of the records inside a chunk payload."""
+def _scan_chunk(data: bytes) -> tuple[dict[int, np.ndarray], list[tuple[int, bytes]]]:
+    """Index every message of a chunk by a record walk; also return its other records."""
+    found: dict[int, list[int]] = {}
+    other: list[tuple[int, bytes]] = []
     pos, size = 0, len(data)
     while pos + 9 <= size:
         opcode, length = struct.unpack_from("<BQ", data, pos)
-        start, end = pos + 9, pos + 9 + length
+        end = pos + 9 + length
         if end > size:
             raise _Truncated()
-        yield opcode, start, end
+        if opcode == Opcode.MESSAGE:
+            if length < 22:
+                raise _Truncated()
+            channel_id, _seq, log_time = struct.unpack_from("<HIQ", data, pos + 9)
+            found.setdefault(channel_id, []).extend((log_time, pos))
+        else:
+            other.append((opcode, data[pos + 9 : end]))
         pos = end
+    if pos != size:
+        raise _Truncated()
+    index = {cid: np.array(v, dtype=np.int64).reshape(-1, 2) for cid, v in found.items()}
+    return index, other
+
+
+def _check_index(data: bytes, index: dict[int, np.ndarray]) -> bool:
+    """True if every indexed offset points at a complete message record of its channel."""
+    buf = np.frombuffer(data, dtype=np.uint8)
+    for channel_id, rows in index.items():
+        offs = rows[:, 1]
+        if len(offs) == 0:
+            continue
+        if offs.min() < 0 or offs.max() + _MSG_DATA > len(buf):
+            return False
+        if np.any(buf[offs] != Opcode.MESSAGE):
+            return False
+        lengths = buf[offs[:, None] + 1 + np.arange(8)].copy().view("<u8").ravel()
+        if np.any(offs + 9 + lengths.astype(np.int64) > len(buf)) or np.any(lengths < 22):
+            return False
+        chans = buf[offs[:, None] + 9 + np.arange(2)].copy().view("<u2").ravel()
+        if np.any(chans != channel_id):
+            return False
+    return True
+
+
+def _index_gaps(data: bytes, index: dict[int, np.ndarray]) -> list[tuple[int, bytes]]:
+    """Non-message records of a chunk, found in the gaps between indexed messages."""
+    if not index:
+        return _scan_chunk(data)[1]
+    offs = np.sort(np.concatenate([rows[:, 1] for rows in index.values()]))
+    buf = np.frombuffer(data, dtype=np.uint8)
+    lengths = buf[offs[:, None] + 1 + np.arange(8)].copy().view("<u8").ravel().astype(np.int64)
+    starts = np.concatenate(([0], offs + 9 + lengths))
+    stops = np.concatenate((offs, [len(data)]))
+    other: list[tuple[int, bytes]] = []
+    for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
+        if b > a:
+            other += _scan_chunk(data[a:b])[1]
+    return other
+
+
+def _message_index(body: bytes) -> tuple[int, np.ndarray]:
+    """(channel id, (n, 2) int64 rows) of a MessageIndex record body."""
+    channel_id, nbytes = struct.unpack_from("<HI", body, 0)
+    if 6 + nbytes > len(body) or nbytes % 16:
+        raise _Truncated()
+    rows = np.frombuffer(body, dtype="<u8", count=nbytes // 8, offset=6).reshape(-1, 2)
+    return channel_id, rows.astype(np.int64)
+
+
+def _file_order(index: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    """Index rows per channel sorted by record offset (= file order)."""
+    out = {}
+    for cid, rows in index.items():
+        if len(rows) > 1 and np.any(np.diff(rows[:, 1]) < 0):
+            rows = rows[np.argsort(rows[:, 1], kind="stable")]
+        out[cid] = rows
+    return out
 
 
 class Bag:
@@ -111,10 +223,12 @@ class Bag:
         self.path = mcap_path
         self.bag_dir = bag_dir
         self.truncated = False
+        self.problem: str | None = None
         self.profile = ""
         self.library = ""
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
+        self._chunk_indexes: list[ChunkIndex] = []
         self.metadata: dict[str, dict[str, str]] = {}
         self.message_count: int | None = None
         self.start_ns: int | None = None
@@ -141,11 +255,14 @@ class Bag:
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         except Exception:  # noqa: BLE001  (no footer / summary: fall back to a sequential scan)
             return False
+        stats = summary.statistics
+        if stats is not None and stats.message_count and not summary.chunk_indexes:
+            return False  # unchunked file: messages are found by a scan
         self.profile, self.library = header.profile, header.library
         self._schemas = dict(summary.schemas)
         self._channels = dict(summary.channels)
+        self._chunk_indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
         self.metadata = metadata
-        stats = summary.statistics
         if stats is not None:
             self.message_count = stats.message_count
             if stats.message_count:
@@ -153,14 +270,16 @@ class Bag:
         return True
 
     def _load_scan(self, fp: BinaryIO) -> None:
-        """Sequentially collect header, schemas, channels and metadata."""
+        """Sequentially collect header, schemas, channels, metadata and message statistics."""
         scan = _Scan()
         count, start, end = 0, None, None
-        for channel_id, log_time, _ in self._iter_raw(fp, scan, wanted=None):
-            del channel_id
-            count += 1
-            start = log_time if start is None else min(start, log_time)
-            end = log_time if end is None else max(end, log_time)
+        for view in self._scan_chunks(fp, scan, wanted=None):
+            for rows in view.index.values():
+                if len(rows):
+                    count += len(rows)
+                    lo, hi = int(rows[:, 0].min()), int(rows[:, 0].max())
+                    start = lo if start is None else min(start, lo)
+                    end = hi if end is None else max(end, hi)
         if scan.header is None:
             raise BagError(f"corrupt MCAP header: {self.path}")
         self.profile, self.library = scan.header.profile, scan.header.library
@@ -169,77 +288,134 @@ class Bag:
         self.truncated = scan.truncated or not scan.footer
         self.message_count, self.start_ns, self.end_ns = count, start, end
 
-    def _iter_raw(
+    # ---------------------------------------------------------- iteration
+    def _scan_chunks(
         self, fp: BinaryIO, scan: _Scan, wanted: set[int] | None
-    ) -> Iterator[tuple[int, int, bytes]]:
-        """Yield ``(channel_id, log_time, data)`` in file order, filling ``scan``."""
+    ) -> Iterator[ChunkView]:
+        """Sequential pass: yield every complete chunk (and loose message) in file order."""
         if fp.read(8) != MAGIC:
             raise BagError(f"not an MCAP file: {self.path}")
+        pending: list[Any] = []  # [chunk data, {channel: rows}] awaiting its message indexes
+
+        def finish_pending(indexes_complete: bool) -> Iterator[ChunkView]:
+            if not pending:
+                return
+            data, index = pending
+            pending.clear()
+            if not (indexes_complete and index and _check_index(data, index)):
+                index, other = _scan_chunk(data)
+            else:
+                other = _index_gaps(data, index) if wanted is None else []
+            for opcode, body in other:
+                self._plain_record(opcode, body, scan)
+            keep = {c: r for c, r in index.items() if wanted is None or c in wanted}
+            yield ChunkView(data, _file_order(keep))
+
         try:
             for opcode, body in _records(fp):
+                if opcode == Opcode.MESSAGE_INDEX and pending:
+                    channel_id, rows = _message_index(body)
+                    pending[1][channel_id] = rows
+                    continue
+                yield from finish_pending(True)
                 if opcode == Opcode.FOOTER:
                     scan.footer = True
                     return
-                yield from self._top_record(opcode, body, scan, wanted)
-                if opcode == Opcode.DATA_END:
+                if opcode == Opcode.HEADER:
+                    scan.header = _parse(Header, body)
+                elif scan.header is None:
+                    raise BagError(f"corrupt MCAP header: {self.path}")
+                elif opcode == Opcode.CHUNK:
+                    pending[:] = [_chunk_payload(body), {}]
+                elif opcode == Opcode.METADATA:
+                    meta: Metadata = _parse(Metadata, body)
+                    scan.metadata[meta.name] = dict(meta.metadata)
+                elif opcode == Opcode.MESSAGE and len(body) >= 22:
+                    record = struct.pack("<BQ", opcode, len(body)) + body
+                    channel_id, _seq, log_time = struct.unpack_from("<HIQ", body, 0)
+                    if wanted is None or channel_id in wanted:
+                        rows = np.array([[log_time, 0]], dtype=np.int64)
+                        yield ChunkView(record, {channel_id: rows})
+                elif opcode == Opcode.DATA_END:
                     scan.footer = True  # the data section is complete
                     return
+                else:
+                    self._plain_record(opcode, body, scan)
+            yield from finish_pending(True)
         except BagError:
             raise
         except (_Truncated, McapError, struct.error, ValueError, UnicodeDecodeError, zlib.error):
-            scan.truncated = True
-            if scan.header is None:
-                raise BagError(f"corrupt MCAP header: {self.path}") from None
+            yield from self._after_break(finish_pending, scan)
         except Exception as exc:  # noqa: BLE001  (zstd errors etc. from broken data)
-            scan.truncated = True
-            if scan.header is None:
-                raise BagError(f"corrupt MCAP header: {self.path} ({exc})") from None
+            yield from self._after_break(finish_pending, scan, exc)
 
-    def _top_record(
-        self, opcode: int, body: bytes, scan: _Scan, wanted: set[int] | None
-    ) -> Iterator[tuple[int, int, bytes]]:
-        """Handle one top-level record."""
-        if opcode == Opcode.HEADER:
-            scan.header = _parse(Header, body)
-        elif scan.header is None:
-            raise BagError(f"corrupt MCAP header: {self.path}")
-        elif opcode == Opcode.CHUNK:
-            data = _chunk_payload(body)
-            yield from self._chunk_messages(data, scan, wanted)
-        elif opcode == Opcode.METADATA:
-            meta: Metadata = _parse(Metadata, body)
-            scan.metadata[meta.name] = dict(meta.metadata)
-        else:
-            yield from self._plain_record(opcode, body, scan, wanted)
+    def _after_break(
+        self, finish_pending: Any, scan: _Scan, exc: Exception | None = None
+    ) -> Iterator[ChunkView]:
+        """The file broke off: keep the last complete chunk (re-indexed), mark truncated."""
+        scan.truncated = True
+        if scan.header is None:
+            extra = f" ({exc})" if exc else ""
+            raise BagError(f"corrupt MCAP header: {self.path}{extra}") from None
+        try:
+            yield from finish_pending(False)
+        except (_Truncated, struct.error, ValueError):
+            pass
 
-    def _plain_record(
-        self, opcode: int, body: bytes, scan: _Scan, wanted: set[int] | None
-    ) -> Iterator[tuple[int, int, bytes]]:
-        """Schema/Channel/Message records (inside or outside chunks)."""
+    def _plain_record(self, opcode: int, body: bytes, scan: _Scan) -> None:
+        """Schema/Channel records (inside or outside chunks); others are ignored."""
         if opcode == Opcode.SCHEMA:
             schema: Schema = _parse(Schema, body)
             scan.schemas[schema.id] = schema
         elif opcode == Opcode.CHANNEL:
             channel: Channel = _parse(Channel, body)
             scan.channels[channel.id] = channel
-        elif opcode == Opcode.MESSAGE and len(body) >= 22:
-            channel_id, _seq, log_time = struct.unpack_from("<HIQ", body, 0)
-            if wanted is None or channel_id in wanted:
-                yield channel_id, log_time, body[22:]
 
-    def _chunk_messages(
-        self, data: bytes, scan: _Scan, wanted: set[int] | None
-    ) -> Iterator[tuple[int, int, bytes]]:
-        """Records of a decompressed chunk; messages parsed only for wanted channels."""
-        out: list[tuple[int, int, bytes]] = []
-        for opcode, start, end in _inner_records(data):
-            if opcode == Opcode.MESSAGE:
-                channel_id, _seq, log_time = struct.unpack_from("<HIQ", data, start)
-                if wanted is None or channel_id in wanted:
-                    out.append((channel_id, log_time, data[start + 22 : end]))
+    def _indexed_chunks(self, fp: BinaryIO, wanted: set[int] | None) -> Iterator[ChunkView]:
+        """Complete file: chunks via the summary's chunk indexes (+ message indexes)."""
+        for ci in self._chunk_indexes:
+            try:
+                fp.seek(ci.chunk_start_offset)
+                head = _read_exact(fp, 9)
+                opcode, length = struct.unpack("<BQ", head)
+                if opcode != Opcode.CHUNK:
+                    raise _Truncated()
+                data = _chunk_payload(_read_exact(fp, length))
+                index: dict[int, np.ndarray] = {}
+                channels = [c for c in ci.message_index_offsets if wanted is None or c in wanted]
+                for channel_id in channels:
+                    fp.seek(ci.message_index_offsets[channel_id])
+                    op, mlen = struct.unpack("<BQ", _read_exact(fp, 9))
+                    if op != Opcode.MESSAGE_INDEX:
+                        raise _Truncated()
+                    cid, rows = _message_index(_read_exact(fp, mlen))
+                    index[cid] = rows
+                if not ci.message_index_offsets or not _check_index(data, index):
+                    index = _scan_chunk(data)[0]
+            except (_Truncated, McapError, struct.error, ValueError, zlib.error) as exc:
+                self.truncated = True
+                self.problem = f"corrupt chunk at byte {ci.chunk_start_offset}: {exc or 'bad data'}"
+                return
+            except BagError:
+                raise
+            except Exception as exc:  # noqa: BLE001  (decompressor errors from broken data)
+                self.truncated = True
+                self.problem = f"corrupt chunk at byte {ci.chunk_start_offset}: {exc}"
+                return
+            keep = {c: r for c, r in index.items() if wanted is None or c in wanted}
+            yield ChunkView(data, _file_order(keep))
+
+    def iter_chunks(self, topics: Iterable[str] | None = None) -> Iterator[ChunkView]:
+        """Chunks (in file order) with the index of the messages of ``topics`` (all if None)."""
+        wanted = self._channel_ids(topics)
+        with open(self.path, "rb") as fp:
+            if self._chunk_indexes:
+                yield from self._indexed_chunks(fp, wanted)
             else:
-                out.extend(self._plain_record(opcode, data[start:end], scan, wanted))
-        yield from out  # a chunk is yielded only once it parsed completely
+                scan = _Scan(schemas=dict(self._schemas), channels=dict(self._channels))
+                yield from self._scan_chunks(fp, scan, wanted)
+                self._schemas.update(scan.schemas)
+                self._channels.update(scan.channels)
 
     # --------------------------------------------------------- validation
     def _validate(self) -> None:
@@ -258,7 +434,9 @@ class Bag:
             try:
                 factory.decoder_for(channel.message_encoding, schema)
             except Exception as exc:  # noqa: BLE001  (parser raises assorted types)
-                raise BagError(f"unparsable schema {schema.name} on {channel.topic}: {exc}") from None
+                raise BagError(
+                    f"unparsable schema {schema.name} on {channel.topic}: {exc}"
+                ) from None
         self._factory = factory
 
     # ------------------------------------------------------------- public
@@ -303,24 +481,49 @@ class Bag:
         names = {topics} if isinstance(topics, str) else set(topics)
         return {cid for cid, c in self._channels.items() if c.topic in names}
 
+    def channel_ids(self, topic: str) -> list[int]:
+        """Channel ids recorded for ``topic``."""
+        return [cid for cid, c in self._channels.items() if c.topic == topic]
+
+    def schema_of(self, topic: str) -> Schema | None:
+        """The schema of ``topic`` (first channel), or None."""
+        for channel in self._channels.values():
+            if channel.topic == topic:
+                return self._schemas.get(channel.schema_id)
+        return None
+
     def raw_messages(
         self, topics: Iterable[str] | None = None
     ) -> Iterator[tuple[str, str, int, bytes]]:
         """Yield ``(topic, msgtype, log_time_ns, cdr_bytes)`` in file order."""
-        wanted = self._channel_ids(topics)
-        scan = _Scan(schemas=dict(self._schemas), channels=dict(self._channels))
-        with open(self.path, "rb") as fp:
-            for channel_id, log_time, data in self._iter_raw(fp, scan, wanted):
-                channel = scan.channels.get(channel_id) or self._channels.get(channel_id)
-                if channel is None:
-                    continue
-                schema = scan.schemas.get(channel.schema_id) or self._schemas[channel.schema_id]
-                yield channel.topic, schema.name, log_time, data
+        for view in self.iter_chunks(topics):
+            if not view.index:
+                continue
+            if len(view.index) == 1:
+                ((cid, rows),) = view.index.items()
+                order = [(int(t), int(o), cid) for t, o in rows.tolist()]
+            else:
+                order = sorted(
+                    (int(o), int(t), cid)
+                    for cid, rows in view.index.items()
+                    for t, o in rows.tolist()
+                )
+                order = [(t, o, cid) for o, t, cid in order]
+            names: dict[int, tuple[str, str]] = {}
+            for log_time, offset, cid in order:
+                info = names.get(cid)
+                if info is None:
+                    channel = self._channels.get(cid)
+                    if channel is None:
+                        continue
+                    schema = self._schemas.get(channel.schema_id)
+                    info = names[cid] = (channel.topic, schema.name if schema else "")
+                yield info[0], info[1], log_time, view.payload(offset)
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, Any]]:
         """Yield ``(topic, log_time_ns, decoded_message)`` (mcap_ros2 dynamic objects)."""
         decoders: dict[str, Callable[[bytes], Any]] = {}
-        for topic, msgtype, log_time, data in self.raw_messages(topics):
+        for topic, _msgtype, log_time, data in self.raw_messages(topics):
             decoder = decoders.get(topic)
             if decoder is None:
                 decoder = self._decoder(topic)

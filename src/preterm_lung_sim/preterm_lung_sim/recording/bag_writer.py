@@ -4,8 +4,8 @@ A bag is a directory ``<bag_dir>/`` holding ``<basename>_0.mcap`` (MCAP,
 profile ``ros2``, schemas ``ros2msg``, messages ``cdr``) and
 ``metadata.yaml`` (rosbag2 metadata version 9, storage ``mcap``).
 
-Memory is bounded: messages go through the ``mcap`` writer's chunk builder
-(at most ``chunk_size`` bytes plus its message index); only small per-chunk
+Memory is bounded: messages go into one open chunk (at most ``chunk_size``
+bytes plus its message index, see :mod:`.mcap_writer`); only small per-chunk
 index entries accumulate.  Every ``flush_interval_s`` of wall time the open
 chunk is closed, written and ``fsync``'d, and ``metadata.yaml`` is refreshed,
 so a killed recorder loses at most that interval.
@@ -20,22 +20,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Self
 
+import numpy as np
 import yaml
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType
-from mcap.writer import Writer as McapWriter
 from mcap_ros2._dynamic import serialize_dynamic
 
 from .definitions import normalize_type, schema_text
+from .mcap_writer import McapFileWriter
 from .qos import default_qos, dump_profiles, parse_profiles
 
 ROSBAG2_METADATA_VERSION = 9
-_COMPRESSION = {
-    "zstd": CompressionType.ZSTD,
-    "lz4": CompressionType.LZ4,
-    "none": CompressionType.NONE,
-    "": CompressionType.NONE,
-}
+_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": "", "": ""}
 
 
 class RecordingError(RuntimeError):
@@ -83,6 +78,7 @@ class BagWriter:
     :param compression: ``"zstd"``, ``"lz4"`` or ``"none"`` (MCAP chunk compression).
     :param chunk_size: uncompressed chunk size threshold in bytes.
     :param flush_interval_s: wall-time interval of forced chunk close + fsync.
+    :param compression_level: zstd level (default 3).
     """
 
     def __init__(
@@ -92,6 +88,7 @@ class BagWriter:
         compression: str = "zstd",
         chunk_size: int = 1 << 20,
         flush_interval_s: float = 1.0,
+        compression_level: int | None = None,
     ) -> None:
         if compression not in _COMPRESSION:
             raise RecordingError(f"unknown compression {compression!r} (zstd, lz4, none)")
@@ -108,8 +105,11 @@ class BagWriter:
         self._closed = False
         self._closing = False
         self._stream = self._create_file()
-        self._writer = McapWriter(
-            self._stream, chunk_size=chunk_size, compression=_COMPRESSION[compression]
+        self._writer = McapFileWriter(
+            self._stream,
+            compression=_COMPRESSION[compression],
+            chunk_size=chunk_size,
+            level=compression_level,
         )
         self._guard(lambda: self._writer.start(profile="ros2", library=_library_id()))
         self._last_flush = time.monotonic()
@@ -130,20 +130,26 @@ class BagWriter:
                 if not self.bag_dir.is_dir():
                     raise RecordingError(f"bag path exists and is not a directory: {self.bag_dir}")
                 if any(self.bag_dir.iterdir()):
-                    raise RecordingError(f"bag directory already exists and is not empty: {self.bag_dir}")
+                    raise RecordingError(
+                        f"bag directory already exists and is not empty: {self.bag_dir}"
+                    )
             self.bag_dir.mkdir(parents=True, exist_ok=True)
             return open(self.mcap_path, "xb")
         except RecordingError:
             raise
         except OSError as exc:
-            raise RecordingError(f"cannot create bag {self.bag_dir}: {exc.strerror or exc}") from None
+            raise RecordingError(
+                f"cannot create bag {self.bag_dir}: {exc.strerror or exc}"
+            ) from None
 
     def _guard(self, action: Callable[[], Any]) -> Any:
         """Run a write action, turning I/O failures (e.g. disk full) into RecordingError."""
         try:
             return action()
         except OSError as exc:
-            raise RecordingError(f"cannot write bag {self.mcap_path}: {exc.strerror or exc}") from None
+            raise RecordingError(
+                f"cannot write bag {self.mcap_path}: {exc.strerror or exc}"
+            ) from None
 
     def __enter__(self) -> Self:
         return self
@@ -166,9 +172,7 @@ class BagWriter:
             )
         return self._schemas[msgtype]
 
-    def add_topic(
-        self, topic: str, msgtype: str, qos_profile: str | list | None = None
-    ) -> None:
+    def add_topic(self, topic: str, msgtype: str, qos_profile: str | list | None = None) -> None:
         """Register a topic.  ``qos_profile``: offered profiles (YAML string or list).
 
         ``None`` uses the patient's publisher defaults (see :mod:`.qos`).
@@ -178,7 +182,9 @@ class BagWriter:
         msgtype = normalize_type(msgtype)
         if topic in self._topics:
             if self._topics[topic].msgtype != msgtype:
-                raise RecordingError(f"topic {topic} already registered as {self._topics[topic].msgtype}")
+                raise RecordingError(
+                    f"topic {topic} already registered as {self._topics[topic].msgtype}"
+                )
             return
         profiles = parse_profiles(qos_profile) if qos_profile else default_qos(topic)
         schema_id = self._schema_id(msgtype)
@@ -209,17 +215,49 @@ class BagWriter:
         info = self._info(topic)
         log_time_ns = int(log_time_ns)
         publish = log_time_ns if publish_time_ns is None else int(publish_time_ns)
-        self._guard(
-            lambda: self._writer.add_message(
-                info.channel_id, log_time_ns, bytes(data), publish, info.count
-            )
-        )
+        try:
+            self._writer.add_message(info.channel_id, info.count, log_time_ns, publish, data)
+        except OSError as exc:
+            raise RecordingError(
+                f"cannot write bag {self.mcap_path}: {exc.strerror or exc}"
+            ) from None
         info.count += 1
         self._count += 1
         if self._start_ns is None or log_time_ns < self._start_ns:
             self._start_ns = log_time_ns
         if self._end_ns is None or log_time_ns > self._end_ns:
             self._end_ns = log_time_ns
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+
+    def channel(self, topic: str) -> tuple[int, int]:
+        """``(channel_id, next_sequence)`` of a topic (for pre-built records, see :mod:`.batch`)."""
+        self._check_open()
+        info = self._info(topic)
+        return info.channel_id, info.count
+
+    def write_block(
+        self, records: bytes | memoryview, entries: dict[str, tuple[np.ndarray, np.ndarray]]
+    ) -> None:
+        """Write pre-built MCAP message records (see :meth:`McapFileWriter.add_block`).
+
+        ``entries`` maps topic -> (log times ns, byte offsets within ``records``).
+        The records must use :meth:`channel` ids and consecutive sequence numbers
+        starting at its ``next_sequence``.
+        """
+        self._check_open()
+        index = {}
+        for topic, (times, offsets) in entries.items():
+            info = self._info(topic)
+            index[info.channel_id] = (times, offsets)
+            n = len(times)
+            if n:
+                info.count += n
+                self._count += n
+                lo, hi = int(np.min(times)), int(np.max(times))
+                self._start_ns = lo if self._start_ns is None else min(self._start_ns, lo)
+                self._end_ns = hi if self._end_ns is None else max(self._end_ns, hi)
+        self._guard(lambda: self._writer.add_block(records, index))
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
             self.flush()
 
@@ -252,7 +290,8 @@ class BagWriter:
         """Close the open chunk, flush and fsync the file, refresh metadata.yaml."""
         if self._closed:
             return
-        self._guard(self._writer.flush)
+        self._guard(self._writer.close_chunk)
+        self._guard(self._stream.flush)
         self._guard(lambda: os.fsync(self._stream.fileno()))
         self._write_metadata_yaml()
         self._last_flush = time.monotonic()

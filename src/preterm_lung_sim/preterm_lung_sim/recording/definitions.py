@@ -131,7 +131,23 @@ TOPIC_TYPES: dict[str, str] = {
 COMMAND_TOPICS: frozenset[str] = frozenset({"/cpap_pressure", "/larynx_resistance"})
 
 _PRIMITIVES = frozenset(
-    ["bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "string", "wstring"]
+    [
+        "bool",
+        "byte",
+        "char",
+        "float32",
+        "float64",
+        "int8",
+        "uint8",
+        "int16",
+        "uint16",
+        "int32",
+        "uint32",
+        "int64",
+        "uint64",
+        "string",
+        "wstring",
+    ]
 )
 
 

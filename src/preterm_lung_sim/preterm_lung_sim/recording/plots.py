@@ -69,13 +69,18 @@ def plot_pv(result: AnalysisResult, path: Path) -> Path | None:
     fig, ax = plt.subplots(figsize=(7, 5.5))
     p = curves.get("p_cmh2o")
     if p is not None:
-        for key, label, style in (("v_a_ml", "static V_A(P_el)", "k-"), ("v_cw_ml", "static V_cw(P_cw)", "k--")):
+        for key, label, style in (
+            ("v_a_ml", "static V_A(P_el)", "k-"),
+            ("v_cw_ml", "static V_cw(P_cw)", "k--"),
+        ):
             if key in curves and len(curves[key]) == len(p):
                 ax.plot(p, curves[key], style, lw=1.5, label=label)
     if wave:
         for index in np.unique(wave["breath_index"]):
             sel = wave["breath_index"] == index
-            ax.plot(wave["p_el_cmh2o"][sel], wave["v_a_ml"][sel], lw=1.2, label=f"breath {int(index)}")
+            ax.plot(
+                wave["p_el_cmh2o"][sel], wave["v_a_ml"][sel], lw=1.2, label=f"breath {int(index)}"
+            )
     ax.set_xlabel("Elastic recoil pressure P_el [cmH2O]")
     ax.set_ylabel("Alveolar volume V_A [ml]")
     ax.set_title(_title(result, "Pressure–volume curves (tidal loops of the last breaths)"))
@@ -139,8 +144,15 @@ def plot_compliance(result: AnalysisResult, path: Path) -> Path | None:
             continue
         for ax in (ax1, ax2):
             ax.axvline(event.time_s / 3600.0, color="0.4", ls="--", lw=0.8)
-        ax1.annotate(f"CPAP {event.value:g}", (event.time_s / 3600.0, 1.0), xycoords=("data", "axes fraction"),
-                     fontsize=7, rotation=90, va="top", ha="right")
+        ax1.annotate(
+            f"CPAP {event.value:g}",
+            (event.time_s / 3600.0, 1.0),
+            xycoords=("data", "axes fraction"),
+            fontsize=7,
+            rotation=90,
+            va="top",
+            ha="right",
+        )
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3)
         _mark_ttf(ax, result)
@@ -151,8 +163,13 @@ def plot_compliance(result: AnalysisResult, path: Path) -> Path | None:
 def _mark_ttf(ax: Any, result: AnalysisResult) -> None:
     if result.ttf_hours is not None:
         ax.axvline(result.ttf_hours, color="k", lw=1.2)
-        ax.annotate(f"TTF {result.ttf_hours:.2f} h", (result.ttf_hours, 0.02),
-                    xycoords=("data", "axes fraction"), fontsize=8, ha="left")
+        ax.annotate(
+            f"TTF {result.ttf_hours:.2f} h",
+            (result.ttf_hours, 0.02),
+            xycoords=("data", "axes fraction"),
+            fontsize=8,
+            ha="left",
+        )
 
 
 def _save(fig: Any, path: Path) -> Path:

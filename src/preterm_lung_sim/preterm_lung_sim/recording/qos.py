@@ -39,14 +39,27 @@ def qos_dict(
     }
 
 
+#: Depths of the patient's publishers (as ``nodes/_qos.py``, which needs rclpy).
+STREAM_DEPTH = 100
+BREATH_DEPTH = 1000
+
+
 def default_qos(topic: str) -> list[dict[str, Any]]:
-    """Offered QoS profile list of the patient's publisher of ``topic``."""
-    name = "/" + topic.lstrip("/")
+    """Offered QoS profile list of the patient's publisher of ``topic``.
+
+    Matched on the last name component, so ``/ns/state`` gets the ``state``
+    profile; equal to ``nodes._qos.rosbag_profile`` (checked by a test).
+    """
+    name = "/" + topic.rstrip("/").rsplit("/", 1)[-1]
     if name in COMMAND_TOPICS:
         return [qos_dict("reliable", "transient_local", 1)]
     if name == "/clock":
         return [qos_dict("best_effort", "volatile", 1)]
-    return [qos_dict("reliable", "volatile", 10)]
+    if name == "/breath":
+        return [qos_dict("reliable", "transient_local", BREATH_DEPTH)]
+    if name == "/diagnostics":
+        return [qos_dict("reliable", "volatile", 10)]
+    return [qos_dict("reliable", "volatile", STREAM_DEPTH)]
 
 
 def dump_profiles(profiles: list[dict[str, Any]]) -> str:

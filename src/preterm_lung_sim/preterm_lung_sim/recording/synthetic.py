@@ -51,7 +51,9 @@ def state_dict(t: float, breath: int, period: float, f_rec: float, cpap: float) 
     }
 
 
-def breath_dict(index: int, start: float, period: float, f_rec: float, cpap: float, larynx: float) -> dict[str, Any]:
+def breath_dict(
+    index: int, start: float, period: float, f_rec: float, cpap: float, larynx: float
+) -> dict[str, Any]:
     """A BreathMetrics-like message for one breath."""
     v_t = 6.0 * f_rec
     eelv = 30.0 * f_rec + 1.2
@@ -107,8 +109,18 @@ def write_synthetic_bag(
         for topic, msgtype in TOPIC_TYPES.items():
             if topic != "/diagnostics":
                 writer.add_topic(topic, msgtype)
-        _fill(writer, duration_s, rate_hz, period_s, breaths, floats, clock, commands,
-              cpap_schedule, decline_per_s)
+        _fill(
+            writer,
+            duration_s,
+            rate_hz,
+            period_s,
+            breaths,
+            floats,
+            clock,
+            commands,
+            cpap_schedule,
+            decline_per_s,
+        )
     return writer
 
 
@@ -120,9 +132,18 @@ def _cpap_at(t: float, schedule: tuple[tuple[float, float], ...]) -> float:
     return value
 
 
-def _fill(writer: BagWriter, duration_s: float, rate_hz: float, period_s: float, breaths: bool,
-          floats: bool, clock: bool, commands: bool, schedule: tuple[tuple[float, float], ...],
-          decline: float) -> None:
+def _fill(
+    writer: BagWriter,
+    duration_s: float,
+    rate_hz: float,
+    period_s: float,
+    breaths: bool,
+    floats: bool,
+    clock: bool,
+    commands: bool,
+    schedule: tuple[tuple[float, float], ...],
+    decline: float,
+) -> None:
     n = round(duration_s * rate_hz)
     dt_ns = round(NS / rate_hz)
     cpap_prev = None
@@ -143,8 +164,12 @@ def _fill(writer: BagWriter, duration_s: float, rate_hz: float, period_s: float,
         state["header"] = _stamp(ns)
         writer.write_dict("/state", ns, state)
         if floats:
-            for topic, key in (("/alveolar_pressure", "p_a_cmh2o"), ("/pleural_pressure", "p_pl_cmh2o"),
-                               ("/flow", "flow_ml_s"), ("/volume", "volume_ml")):
+            for topic, key in (
+                ("/alveolar_pressure", "p_a_cmh2o"),
+                ("/pleural_pressure", "p_pl_cmh2o"),
+                ("/flow", "flow_ml_s"),
+                ("/volume", "volume_ml"),
+            ):
                 writer.write_dict(topic, ns, {"data": state[key]})
         next_t = (i + 1) * dt_ns / NS
         if breaths and int(next_t // period_s) != breath:
