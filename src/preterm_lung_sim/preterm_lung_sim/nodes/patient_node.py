@@ -19,7 +19,8 @@ Published (relative names; QoS in :mod:`._qos`):
     ``alveolar_pressure``, ``pleural_pressure`` (Float64, cmH2O), ``flow``
     (Float64, ml/s, + = inspiration), ``volume`` (Float64, ml), ``state``
     (RespiratoryState) every sample; ``breath`` (BreathMetrics) every completed
-    breath; ``/clock`` every sample; ``/diagnostics`` at 1 Hz wall and on events
+    breath; ``/clock`` every sample, but at most ``clock_max_rate_hz`` (500)
+    messages per wall second; ``/diagnostics`` at 1 Hz wall and on events
     (OK; WARN after a rejected command, with the reason; ERROR once failure is
     reached, with the TTF, or on solver trouble).
 Subscribed: ``cpap_pressure`` (Float64, cmH2O airway-opening pressure,
@@ -109,12 +110,15 @@ NODE_PARAMS: dict[str, tuple[Any, str]] = {
     "stop_on_failure": (False, "stop integrating when the failure criterion is reached"),
     "record_path": ("", "rosbag2 MCAP directory to record everything published ('' = off)"),
     "publish_clock": (True, "publish simulated time on /clock"),
+    "clock_max_rate_hz": (500.0, "at most this many /clock messages per wall-clock second "
+                                 "(0 = one per sample)"),
     "start_paused": (False, "start paused (resume with the pause service)"),
 }
 NODE_RANGES: dict[str, tuple[float, float]] = {
     "real_time_factor": (0.0, 1e6),
     "publish_rate_hz": (0.01, 10000.0),
     "chunk_s": (1e-4, 60.0),
+    "clock_max_rate_hz": (0.0, 1e6),
 }
 START_ONLY = frozenset({"record_path", "publish_clock", "start_paused"})
 IGNORED_PREFIXES = ("qos_overrides.", "scenario")
@@ -271,6 +275,8 @@ class PatientNode(Node):
         self.chunk_s = float(p("chunk_s").value)
         self.stop_on_failure = bool(p("stop_on_failure").value)
         self.publish_clock = bool(p("publish_clock").value)
+        self.clock_max_rate_hz = float(p("clock_max_rate_hz").value)
+        self._clock_wall = -math.inf
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Validate run-time parameter changes (executor thread)."""
@@ -315,6 +321,8 @@ class PatientNode(Node):
             self._reanchor = True
         if "stop_on_failure" in values:
             self.stop_on_failure = values["stop_on_failure"]
+        if "clock_max_rate_hz" in values:
+            self.clock_max_rate_hz = values["clock_max_rate_hz"]
 
     # ------------------------------------------------------------ interfaces
     def _make_interfaces(self) -> None:
@@ -470,9 +478,27 @@ class PatientNode(Node):
         self.writer.write_serialized(pub.topic_name, round(t_s * 1e9), data)
 
     # -------------------------------------------------------------- publishing
+    def _clock_due(self) -> bool:
+        """/clock for this chunk?  Rate-limited in wall time (``clock_max_rate_hz``).
+
+        A controller with ``use_sim_time`` processes every /clock message; at
+        real_time_factor 100 one per sample would be 10 kHz and delay its
+        reaction to ``breath`` by several ms (= several hundred ms simulated).
+        """
+        if not self.publish_clock:
+            return False
+        if self.clock_max_rate_hz <= 0.0:
+            return True
+        now = time.monotonic()
+        if now - self._clock_wall < 1.0 / self.clock_max_rate_hz:
+            return False
+        self._clock_wall = now
+        return True
+
     def _publish_samples(self, samples: np.ndarray) -> None:
-        """Streams, state and /clock for every sample row."""
+        """Streams and state for every sample row; /clock too unless rate-limited."""
         msg, fmsg, cmsg = self._state_msg, self._float_msg, self._clock_msg
+        clock = self._clock_due()
         for row in samples.tolist():
             t = self._offset_s + row[0]
             st = stamp(t)
@@ -484,7 +510,7 @@ class PatientNode(Node):
             for field, value in zip(STATE_FIELDS, row[2:], strict=True):
                 setattr(msg, field, value)
             self._emit(self.pub_state, msg, t)
-            if self.publish_clock:
+            if clock:
                 cmsg.clock = st
                 self._emit(self.pub_clock, cmsg, t)
             self._last_stamp_s = t
