@@ -94,26 +94,36 @@ def replay(
     loop: bool = False,
     topics: Sequence[str] | None = None,
     node: Any = None,
+    delay_s: float = 0.5,
 ) -> int:
     """Replay ``bag_path``; return the number of messages published.
 
     Initialises rclpy (and creates a ``replay_node``) unless ``node`` is given.
-    Raises :class:`BagError` for unusable bags, ``ValueError`` for ``rate <= 0``.
+    ``delay_s``: wall time between creating the publishers and the first
+    message, so that subscribers discover them (as ``ros2 bag play --delay``).
+    Raises :class:`BagError` for unusable bags or topics not in the bag,
+    ``ValueError`` for ``rate <= 0``.
     """
     if rate <= 0:
         raise ValueError("rate must be > 0")
     bag = open_bag(bag_path)
+    if topics:
+        missing = sorted(set(topics) - set(bag.topics))
+        if missing:
+            raise BagError(f"topics not in {bag_path}: {', '.join(missing)}")
     import rclpy
+    from rclpy.signals import SignalHandlerOptions
 
     owns = node is None
     if owns:
         if not rclpy.ok():
-            rclpy.init()
+            # SIGINT -> KeyboardInterrupt (caught below), not a context shutdown mid-publish
+            rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node("replay_node")
     total = 0
     try:
         player = _Replayer(node, bag, topics)
-        time.sleep(0.5)  # let subscribers discover the publishers
+        time.sleep(max(0.0, delay_s))
         while True:
             total += player.play_once(rate)
             if not loop:
@@ -138,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--loop", action="store_true", help="replay until interrupted")
     parser.add_argument("--topics", nargs="+", default=None, help="only these topics")
+    parser.add_argument(
+        "--delay", type=float, default=0.5, help="wall seconds before the first message"
+    )
     return parser
 
 
@@ -145,7 +158,9 @@ def replay_cli(argv: Sequence[str] | None = None) -> int:
     """``preterm-lung replay BAG [--rate X] [--loop] [--topics ...]``; returns an exit code."""
     args = build_parser().parse_args(argv)
     try:
-        count = replay(args.bag, rate=args.rate, loop=args.loop, topics=args.topics)
+        count = replay(
+            args.bag, rate=args.rate, loop=args.loop, topics=args.topics, delay_s=args.delay
+        )
     except (BagError, ValueError) as exc:
         print(f"replay: {exc}", file=sys.stderr)
         return 2

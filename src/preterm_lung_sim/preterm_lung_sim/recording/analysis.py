@@ -404,6 +404,28 @@ def _series_events(series: dict[str, np.ndarray]) -> list[Event]:
     return sorted(events, key=lambda e: e.time_s)
 
 
+def topic_columns(
+    bag: Bag, topic: str, fields: tuple[str, ...]
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """All messages of ``topic`` as (log times ns, {dotted field: float array}).
+
+    Fixed-layout types are decoded in bulk; memory is that of the result.
+    """
+    reader = _Columns(bag, topic, fields)
+    times: list[np.ndarray] = []
+    cols: dict[str, list[np.ndarray]] = {f: [] for f in fields}
+    for view in bag.iter_chunks([topic]):
+        got = reader.read(view)
+        if got is None:
+            continue
+        times.append(got[0])
+        for f in fields:
+            cols[f].append(got[1][f])
+    if not times:
+        return np.zeros(0, dtype=np.int64), {f: np.zeros(0) for f in fields}
+    return np.concatenate(times), {f: np.concatenate(v) for f, v in cols.items()}
+
+
 def _to_series(rows: list[dict[str, float]]) -> dict[str, np.ndarray]:
     return {name: np.array([r[name] for r in rows], dtype=float) for name in BREATH_FIELDS}
 

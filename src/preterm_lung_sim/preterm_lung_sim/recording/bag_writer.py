@@ -13,8 +13,10 @@ so a killed recorder loses at most that interval.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -52,6 +54,17 @@ def to_metadata_record(data: dict[str, Any]) -> dict[str, str]:
     for key, value in data.items():
         out[str(key)] = value if isinstance(value, str) else json.dumps(value, sort_keys=True)
     return out
+
+
+def _locked(method: Callable[..., Any]) -> Callable[..., Any]:
+    """Serialise calls on one writer (nodes write from more than one thread)."""
+
+    @functools.wraps(method)
+    def wrapper(self: BagWriter, *args: Any, **kwargs: Any) -> Any:
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return wrapper
 
 
 class _TopicInfo:
@@ -104,6 +117,7 @@ class BagWriter:
         self._count = 0
         self._closed = False
         self._closing = False
+        self._lock = threading.RLock()
         self._stream = self._create_file()
         self._writer = McapFileWriter(
             self._stream,
@@ -172,6 +186,7 @@ class BagWriter:
             )
         return self._schemas[msgtype]
 
+    @_locked
     def add_topic(self, topic: str, msgtype: str, qos_profile: str | list | None = None) -> None:
         """Register a topic.  ``qos_profile``: offered profiles (YAML string or list).
 
@@ -211,31 +226,34 @@ class BagWriter:
         self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int | None = None
     ) -> None:
         """Write one CDR-serialised message (log time = simulated time, ns)."""
-        self._check_open()
-        info = self._info(topic)
         log_time_ns = int(log_time_ns)
         publish = log_time_ns if publish_time_ns is None else int(publish_time_ns)
-        try:
-            self._writer.add_message(info.channel_id, info.count, log_time_ns, publish, data)
-        except OSError as exc:
-            raise RecordingError(
-                f"cannot write bag {self.mcap_path}: {exc.strerror or exc}"
-            ) from None
-        info.count += 1
-        self._count += 1
-        if self._start_ns is None or log_time_ns < self._start_ns:
-            self._start_ns = log_time_ns
-        if self._end_ns is None or log_time_ns > self._end_ns:
-            self._end_ns = log_time_ns
-        if time.monotonic() - self._last_flush >= self.flush_interval_s:
-            self.flush()
+        with self._lock:
+            self._check_open()
+            info = self._topics.get(topic) or self._info(topic)
+            try:
+                self._writer.add_message(info.channel_id, info.count, log_time_ns, publish, data)
+            except OSError as exc:
+                raise RecordingError(
+                    f"cannot write bag {self.mcap_path}: {exc.strerror or exc}"
+                ) from None
+            info.count += 1
+            self._count += 1
+            if self._start_ns is None or log_time_ns < self._start_ns:
+                self._start_ns = log_time_ns
+            if self._end_ns is None or log_time_ns > self._end_ns:
+                self._end_ns = log_time_ns
+            if time.monotonic() - self._last_flush >= self.flush_interval_s:
+                self.flush()
 
+    @_locked
     def channel(self, topic: str) -> tuple[int, int]:
         """``(channel_id, next_sequence)`` of a topic (for pre-built records, see :mod:`.batch`)."""
         self._check_open()
         info = self._info(topic)
         return info.channel_id, info.count
 
+    @_locked
     def write_block(
         self, records: bytes | memoryview, entries: dict[str, tuple[np.ndarray, np.ndarray]]
     ) -> None:
@@ -275,6 +293,7 @@ class BagWriter:
         """Encode ``msg`` (a dict of fields, nested dicts allowed) to CDR and write it."""
         self.write_serialized(topic, log_time_ns, self.encode(topic, msg), publish_time_ns)
 
+    @_locked
     def add_metadata(self, name: str, data: dict[str, Any]) -> None:
         """Write an MCAP metadata record (values coerced to str, structures as JSON)."""
         self._check_open()
@@ -286,6 +305,7 @@ class BagWriter:
         if self._closed or self._closing:
             raise RecordingError(f"bag {self.bag_dir} is closed")
 
+    @_locked
     def flush(self) -> None:
         """Close the open chunk, flush and fsync the file, refresh metadata.yaml."""
         if self._closed:
@@ -296,6 +316,7 @@ class BagWriter:
         self._write_metadata_yaml()
         self._last_flush = time.monotonic()
 
+    @_locked
     def close(self) -> None:
         """Finish the MCAP file (summary + footer) and write metadata.yaml.
 

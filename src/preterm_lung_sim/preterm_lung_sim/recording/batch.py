@@ -66,8 +66,9 @@ SAMPLE_RECORDS = (
     ("state", "/state", RESPIRATORY_STATE),
     ("clock", "/clock", CLOCK),
 )
-#: Topics a batch recording registers (the node's set: all patient topics but the commands).
-RECORDED_TOPICS = tuple(t for t in TOPIC_TYPES if t not in ("/cpap_pressure", "/larynx_resistance"))
+#: Topics a batch recording registers, in the node's order (commands stay empty: a batch
+#: run receives none; the model's own CPAP trigger shows in the state and breath messages).
+RECORDED_TOPICS = tuple(TOPIC_TYPES)
 BOOL_METRICS = frozenset({"apnea", "failed"})
 
 
@@ -219,6 +220,43 @@ def parameters_record(params: Any) -> dict[str, str]:
     from preterm_lung_sim.model.params import to_flat_dict
 
     return {k: str(v) for k, v in to_flat_dict(params).items()}
+
+
+def params_from_record(record: dict[str, str]) -> Any:
+    """Rebuild ``PatientParams`` from a ``parameters`` record (string values).
+
+    Each value is parsed with the type of the parameter's default, so floats
+    (``str(float)`` round-trips exactly), ints, booleans and strings come back
+    unchanged.  Unknown names raise ``ParameterError``.
+    """
+    from preterm_lung_sim.model.params import ParameterError, PatientParams, params_from_mapping
+    from preterm_lung_sim.model.params import to_flat_dict as flat
+
+    defaults = flat(PatientParams())
+    values: dict[str, Any] = {}
+    for name, text in record.items():
+        if name not in defaults:
+            raise ParameterError(f"recorded parameter '{name}' is unknown to this version")
+        kind = type(defaults[name])
+        if kind is bool:
+            values[name] = text == "True"
+        elif kind is int:
+            values[name] = int(text)
+        elif kind is float:
+            values[name] = float(text)
+        else:
+            values[name] = text
+    return params_from_mapping(values)
+
+
+def params_from_bag(path: str | Path) -> Any:
+    """The parameter set a bag was recorded with (its ``parameters`` metadata record)."""
+    from .bag_reader import BagError, open_bag
+
+    record = open_bag(path).metadata.get("parameters")
+    if not record:
+        raise BagError(f"{path} has no 'parameters' metadata record")
+    return params_from_record(record)
 
 
 def static_curves_record(params: Any) -> dict[str, Any]:

@@ -48,7 +48,11 @@ def _static_curves(metadata: dict[str, dict[str, str]]) -> dict[str, np.ndarray]
         if isinstance(record, str):
             record = json.loads(record)
         data = {k: json.loads(v) if isinstance(v, str) else v for k, v in record.items()}
-        return {k: np.asarray(v, dtype=float) for k, v in data.items() if isinstance(v, list)}
+        return {
+            k: np.asarray(v, dtype=float)
+            for k, v in data.items()
+            if isinstance(v, list) or (isinstance(v, (int, float)) and not isinstance(v, bool))
+        }
     except (ValueError, TypeError, AttributeError):
         return {}
 
@@ -60,32 +64,71 @@ def _title(result: AnalysisResult, text: str) -> str:
     return f"{text} — {scenario}" if scenario else text
 
 
+def _loops(ax: Any, wave: dict[str, np.ndarray], label: str, color: str) -> None:
+    """Tidal V_A-P_el loops of the breaths in ``wave``."""
+    for k, index in enumerate(np.unique(wave["breath_index"])):
+        sel = wave["breath_index"] == index
+        ax.plot(
+            wave["p_el_cmh2o"][sel],
+            wave["v_a_ml"][sel],
+            color=color,
+            lw=1.2,
+            label=f"{label} (breaths {int(wave['breath_index'].min())}-"
+            f"{int(wave['breath_index'].max())})"
+            if k == 0
+            else None,
+        )
+
+
 def plot_pv(result: AnalysisResult, path: Path) -> Path | None:
-    """Figure 2: static PV curves and the tidal loops of the last breaths."""
+    """Figure 2: static PV curves (lung, chest wall) with the tidal loops.
+
+    Left: the static curves of the recording's parameters (metadata record
+    ``static_curves``) over the paper's -20..40 cmH2O grid; right: zoom on the
+    tidal V_A-P_el loops of the first and the last breaths over the lung curve.
+    """
     curves = _static_curves(result.metadata)
-    wave = result.waveforms_last
-    if not wave and "p_cmh2o" not in curves:
+    first, last = result.waveforms_first, result.waveforms_last
+    if not last and "p_cmh2o" not in curves:
         return None
-    fig, ax = plt.subplots(figsize=(7, 5.5))
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12, 5.5))
     p = curves.get("p_cmh2o")
-    if p is not None:
-        for key, label, style in (
-            ("v_a_ml", "static V_A(P_el)", "k-"),
-            ("v_cw_ml", "static V_cw(P_cw)", "k--"),
-        ):
-            if key in curves and len(curves[key]) == len(p):
-                ax.plot(p, curves[key], style, lw=1.5, label=label)
-    if wave:
-        for index in np.unique(wave["breath_index"]):
-            sel = wave["breath_index"] == index
-            ax.plot(
-                wave["p_el_cmh2o"][sel], wave["v_a_ml"][sel], lw=1.2, label=f"breath {int(index)}"
-            )
-    ax.set_xlabel("Elastic recoil pressure P_el [cmH2O]")
-    ax.set_ylabel("Alveolar volume V_A [ml]")
-    ax.set_title(_title(result, "Pressure–volume curves (tidal loops of the last breaths)"))
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    p_lung = curves.get("p_el_cmh2o", p)
+    v_a = curves.get("v_a_ml")
+    v_cw = curves.get("v_cw_ml")
+    has_lung = v_a is not None and p_lung is not None and len(v_a) == len(p_lung)
+    if has_lung:
+        for a in (ax, zoom):
+            a.plot(p_lung, v_a, "k-", lw=1.5, label="static lung V_A(P_el)")
+    if v_cw is not None and p is not None and len(v_cw) == len(p):
+        ax.plot(p, v_cw, "k--", lw=1.2, label="static chest wall V(P_cw)")
+    frc = curves.get("frc_ml")
+    if frc is not None and np.ndim(frc) == 0:
+        ax.axhline(float(frc), color="0.5", ls=":", lw=1.0, label=f"FRC {float(frc):.1f} ml")
+    for wave, label, color in ((first, "first", "tab:blue"), (last, "last", "tab:red")):
+        if wave:
+            _loops(ax, wave, f"tidal loops, {label}", color)
+            _loops(zoom, wave, label, color)
+    if has_lung:
+        top = float(np.nanmax(v_a)) * 1.1
+        ax.set_ylim(min(0.0, float(np.nanmin(v_a))), top)  # chest wall curve clipped at ~TLC
+    loops = [w for w in (first, last) if w]
+    if loops:
+        pe = np.concatenate([w["p_el_cmh2o"] for w in loops])
+        va = np.concatenate([w["v_a_ml"] for w in loops])
+        dp, dv = max(np.ptp(pe), 0.5), max(np.ptp(va), 0.5)
+        zoom.set_xlim(pe.min() - 0.3 * dp, pe.max() + 0.3 * dp)
+        zoom.set_ylim(va.min() - 0.3 * dv, va.max() + 0.3 * dv)
+    for a in (ax, zoom):
+        a.set_xlabel("Pressure P_el (lung) / P_cw (chest wall) [cmH2O]")
+        a.set_ylabel("Volume [ml]")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8, loc="best")
+    zoom.set_xlabel("Elastic recoil pressure P_el [cmH2O]")
+    zoom.set_ylabel("Alveolar volume V_A [ml]")
+    ax.set_title("Static pressure-volume curves")
+    zoom.set_title("Tidal loops (zoom)")
+    fig.suptitle(_title(result, "Pressure-volume curves (Fig 2)"))
     return _save(fig, path)
 
 
