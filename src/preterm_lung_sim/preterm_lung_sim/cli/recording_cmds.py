@@ -55,6 +55,14 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="wall seconds to wait for subscribers before the first message (default 0.5)",
     )
+    r.add_argument(
+        "--wait-for-subscribers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="before playing, wait (up to 30 s) until N subscriptions are matched "
+        "(summed over the replayed topics); --delay still applies after that",
+    )
     r.set_defaults(func=cmd_replay)
 
 
@@ -163,6 +171,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise CliError(f"replay needs ROS 2 (rclpy): {exc}") from None
     topics = ["/" + t.lstrip("/") for t in args.topics] if args.topics else None
-    count = replay(args.bag, rate=args.rate, loop=args.loop, topics=topics, delay_s=args.delay)
+    count = replay(
+        args.bag,
+        rate=args.rate,
+        loop=args.loop,
+        topics=topics,
+        delay_s=args.delay,
+        wait_for_subscribers=args.wait_for_subscribers,
+    )
     print(f"replayed {count} messages from {args.bag}")
     return 0

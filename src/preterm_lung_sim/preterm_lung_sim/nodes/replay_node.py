@@ -63,6 +63,35 @@ class _Replayer:
         self.clock_pub.publish(msg)
         self._last_clock_ns = log_ns
 
+    def subscriber_count(self) -> int:
+        """Matched subscriptions, summed over the replay publishers."""
+        pubs = list(self.publishers.values()) + ([self.clock_pub] if self.clock_pub else [])
+        return sum(p.get_subscription_count() for p in pubs)
+
+    def wait_for_subscribers(self, count: int, timeout_s: float) -> bool:
+        """Wait until ``count`` subscriptions are matched; False on timeout (then play anyway)."""
+        deadline = time.monotonic() + timeout_s
+        while self.subscriber_count() < count:
+            if time.monotonic() > deadline:
+                self.node.get_logger().warning(
+                    f"only {self.subscriber_count()} of {count} subscribers after "
+                    f"{timeout_s:g} s; replaying anyway")
+                return False
+            time.sleep(0.02)
+        return True
+
+    def wait_for_acks(self, timeout_s: float) -> None:
+        """Let reliable subscribers acknowledge the last messages before the node goes away."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout_s
+        for pub in self.publishers.values():
+            remaining = max(0.0, deadline - time.monotonic())
+            try:
+                pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
+            except Exception:  # noqa: BLE001  (best effort publishers / older rmw)
+                continue
+
     def play_once(self, rate: float) -> int:
         """Publish all selected messages once; return the number published."""
         start = time.monotonic()
@@ -95,12 +124,17 @@ def replay(
     topics: Sequence[str] | None = None,
     node: Any = None,
     delay_s: float = 0.5,
+    wait_for_subscribers: int = 0,
+    wait_timeout_s: float = 30.0,
 ) -> int:
     """Replay ``bag_path``; return the number of messages published.
 
     Initialises rclpy (and creates a ``replay_node``) unless ``node`` is given.
     ``delay_s``: wall time between creating the publishers and the first
     message, so that subscribers discover them (as ``ros2 bag play --delay``).
+    ``wait_for_subscribers``: first wait (up to ``wait_timeout_s``) until that
+    many subscriptions are matched, summed over the replayed topics; then
+    ``delay_s`` still applies.
     Raises :class:`BagError` for unusable bags or topics not in the bag,
     ``ValueError`` for ``rate <= 0``.
     """
@@ -123,11 +157,14 @@ def replay(
     total = 0
     try:
         player = _Replayer(node, bag, topics)
+        if wait_for_subscribers > 0:
+            player.wait_for_subscribers(wait_for_subscribers, wait_timeout_s)
         time.sleep(max(0.0, delay_s))
         while True:
             total += player.play_once(rate)
             if not loop:
                 break
+        player.wait_for_acks(2.0)
     except KeyboardInterrupt:
         pass
     finally:

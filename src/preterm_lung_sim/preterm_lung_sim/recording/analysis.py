@@ -131,12 +131,14 @@ def _json_metadata(metadata: dict[str, dict[str, str]]) -> dict[str, Any]:
 
 
 def _maybe_json(value: str) -> Any:
-    if value[:1] in "[{":
-        try:
-            return json.loads(value)
-        except ValueError:
-            return value
-    return value
+    """JSON-encoded record values (structures, numbers, true/false/null) decoded."""
+    try:
+        decoded = json.loads(value)
+    except ValueError:
+        return value
+    if isinstance(decoded, float) and not np.isfinite(decoded):
+        return value  # NaN / Infinity are not JSON: keep the text
+    return decoded
 
 
 class _Columns:
