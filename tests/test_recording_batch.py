@@ -286,3 +286,28 @@ def test_batch_memory_bounded(tmp_path: Path) -> None:
     large = _peak(tmp_path / "b", 0.2)
     assert large < 1.3 * small + 1_000_000, (small, large)
     assert large < 64 * 1024 * 1024
+
+
+def test_state_only_recording_recomputes_breaths(tmp_path: Path) -> None:
+    """Without /breath the analysis recomputes breaths from /state: close to the model's."""
+    params = params_from_mapping({"volume_loss.gain": 0.3}, S3)  # fails after ~2 min
+    full = record_run(Patient(params), tmp_path / "full", max_hours=1.0)
+    record_run(Patient(params), tmp_path / "state", max_hours=1.0, topics=["/state", "/clock"])
+    bag = open_bag(tmp_path / "state")
+    assert set(bag.topics) == {"/state", "/clock"}
+    a, b = analyze_bag(tmp_path / "full"), analyze_bag(tmp_path / "state")
+    assert a.source == "breath" and b.source == "state"
+    assert full.failed and a.ttf_hours is not None
+    # the run stopped at the end of the failing breath, so the last breath is complete;
+    # EI/EE from 10 ms samples differ slightly from the model's own (first breath: transient)
+    n = b.breaths
+    assert n == a.breaths
+    np.testing.assert_array_equal(b.series["breath_index"], a.series["breath_index"])
+    np.testing.assert_array_equal(b.series["t_end_s"], a.series["t_end_s"])
+    for key, rtol in (("tidal_volume_ml", 0.005), ("eelv_ml", 5e-4), ("f_rec_ei", 0.002),
+                      ("c_l_ml_cmh2o", 0.003)):
+        np.testing.assert_allclose(b.series[key][1:], a.series[key][1:], rtol=rtol, err_msg=key)
+    assert b.ttf_hours == a.ttf_hours
+    with pytest.raises(ValueError, match="unknown topics"):
+        record_run(Patient(params), tmp_path / "bad", max_hours=0.01, topics=["/nope"])
+    assert not (tmp_path / "bad").exists()

@@ -428,6 +428,20 @@ def topic_columns(
     return np.concatenate(times), {f: np.concatenate(v) for f, v in cols.items()}
 
 
+def _ends_at_failure(bag: Bag, state: _StateBreaths) -> bool:
+    """True if the recording stopped at the end of the failing breath (batch ``result``).
+
+    The open breath at the end of a ``/state`` stream is normally incomplete and
+    dropped; a run stopped at failure ends exactly with the failing breath.
+    """
+    cur = state._cur
+    try:
+        fail_s = float(bag.metadata.get("result", {}).get("failure_time_s", "null"))
+    except ValueError:
+        return False
+    return cur is not None and not bag.truncated and abs(cur["t_end_s"] - fail_s) < 1e-6
+
+
 def _to_series(rows: list[dict[str, float]]) -> dict[str, np.ndarray]:
     return {name: np.array([r[name] for r in rows], dtype=float) for name in BREATH_FIELDS}
 
@@ -488,7 +502,7 @@ def analyze_bag(path: str | Path, bag: Bag | None = None) -> AnalysisResult:
         series = _concat_series(breath_parts)
     else:
         source = "state" if state.started else "none"
-        series = _to_series(state.finish(drop_last=True))
+        series = _to_series(state.finish(drop_last=not _ends_at_failure(bag, state)))
     if commands:
         events = _command_events(commands)
     elif source == "state":

@@ -30,7 +30,7 @@ import math
 import platform
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -72,8 +72,8 @@ RECORDED_TOPICS = tuple(TOPIC_TYPES)
 BOOL_METRICS = frozenset({"apnea", "failed"})
 
 
-def _sample_dtype() -> tuple[np.dtype, dict[str, int]]:
-    return row_dtype_cached(tuple((key, msgtype) for key, _, msgtype in SAMPLE_RECORDS))
+def _sample_dtype(records: tuple[tuple[str, str, str], ...]) -> tuple[np.dtype, dict[str, int]]:
+    return row_dtype_cached(tuple((key, msgtype) for key, _, msgtype in records))
 
 
 def _breath_dtype() -> tuple[np.dtype, dict[str, int]]:
@@ -89,9 +89,17 @@ class SampleEncoder:
     """Serialise sample rows (model.patient.SAMPLE_COLUMNS) and breath rows to MCAP records."""
 
     def __init__(
-        self, writer: BagWriter, sample_columns: tuple[str, ...], metric_names: tuple[str, ...]
+        self,
+        writer: BagWriter,
+        sample_columns: tuple[str, ...],
+        metric_names: tuple[str, ...],
+        topics: Iterable[str] | None = None,
     ) -> None:
         self.writer = writer
+        wanted = None if topics is None else set(topics)
+        #: the per-sample records written (all six unless ``topics`` selects fewer)
+        self.records = tuple(r for r in SAMPLE_RECORDS if wanted is None or r[1] in wanted)
+        self.breaths = wanted is None or "/breath" in wanted
         self.columns = {name: i for i, name in enumerate(sample_columns)}
         self.metrics = {name: i for i, name in enumerate(metric_names)}
         state_fields = [
@@ -106,28 +114,32 @@ class SampleEncoder:
             raise ValueError(f"model outputs lack message fields: {missing}")
         self.state_fields = state_fields
         self.breath_fields = breath_fields
-        self.sample_dtype, self.sample_starts = _sample_dtype()
+        self.sample_dtype, self.sample_starts = _sample_dtype(self.records)
         self.breath_dtype, _ = _breath_dtype()
-        for _, topic, _ in SAMPLE_RECORDS:
+        for _, topic, _ in self.records:
             writer.channel(topic)  # registers in the writer's topic order if needed
 
     def sample_rows(
         self, samples: np.ndarray, offset_s: float = 0.0
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Structured rows of the six per-sample records; returns (rows, log ns)."""
+        """Structured rows of the per-sample records; returns (rows, log ns)."""
         n = len(samples)
         rows = np.zeros(n, dtype=self.sample_dtype)
         ns = to_ns(offset_s + samples[:, self.columns["t_s"]])
-        for key, topic, msgtype in SAMPLE_RECORDS:
+        keys = {key for key, _, _ in self.records}
+        for key, topic, msgtype in self.records:
             channel_id, seq = self.writer.channel(topic)
             fill_prefix(rows, key, msgtype, channel_id, seq, ns)
         for topic, column in STREAM_TOPICS:
-            rows[f"{topic.lstrip('/')}:data"] = samples[:, self.columns[column]]
-        fill_stamp(rows, "state", "header.stamp", ns)
-        rows["state:breath_index"] = samples[:, self.columns["breath_index"]].astype(np.uint32)
-        for name in self.state_fields:
-            rows[f"state:{name}"] = samples[:, self.columns[name]]
-        fill_stamp(rows, "clock", "clock", ns)
+            if topic.lstrip("/") in keys:
+                rows[f"{topic.lstrip('/')}:data"] = samples[:, self.columns[column]]
+        if "state" in keys:
+            fill_stamp(rows, "state", "header.stamp", ns)
+            rows["state:breath_index"] = samples[:, self.columns["breath_index"]].astype(np.uint32)
+            for name in self.state_fields:
+                rows[f"state:{name}"] = samples[:, self.columns[name]]
+        if "clock" in keys:
+            fill_stamp(rows, "clock", "clock", ns)
         return rows, ns
 
     def breath_rows(
@@ -154,7 +166,10 @@ class SampleEncoder:
     def write(self, samples: np.ndarray, breaths: np.ndarray, offset_s: float = 0.0) -> None:
         """Write one chunk: sample rows with the breath records interleaved by log time."""
         srows, sns = self.sample_rows(samples, offset_s)
-        brows, bns = self.breath_rows(breaths, offset_s)
+        if self.breaths:
+            brows, bns = self.breath_rows(breaths, offset_s)
+        else:
+            brows, bns = np.zeros(0, dtype=self.breath_dtype), np.zeros(0, dtype=np.int64)
         row_size, b_size = self.sample_dtype.itemsize, self.breath_dtype.itemsize
         # breath i goes after the last sample with log time <= its own
         insert = np.searchsorted(sns, bns, side="right")
@@ -171,9 +186,10 @@ class SampleEncoder:
             prev = k
         parts.append(sbytes[prev * row_size :])
         entries = {
-            topic: (sns, row_off + self.sample_starts[key]) for key, topic, _ in SAMPLE_RECORDS
+            topic: (sns, row_off + self.sample_starts[key]) for key, topic, _ in self.records
         }
-        entries["/breath"] = (bns, b_off)
+        if self.breaths:
+            entries["/breath"] = (bns, b_off)
         self.writer.write_block(b"".join(parts), entries)
 
 
@@ -376,6 +392,7 @@ def record_run(
     stop_on_failure: bool = True,
     diagnostics: bool = True,
     compression: str = "zstd",
+    topics: Iterable[str] | None = None,
 ) -> RecordResult:
     """Run ``patient`` until failure or ``max_hours`` and record it to the bag ``path``.
 
@@ -389,6 +406,7 @@ def record_run(
         anything else is stored as JSON in ``run``.
     :param progress: called with the simulated time (s) after every chunk.
     :param chunk_s: simulated seconds per :meth:`Patient.advance` call.
+    :param topics: record only these of :data:`RECORDED_TOPICS` (default all, as the node).
     :raises RecordingError: the bag cannot be created or written (raised before
         any simulation when the path is unusable).
     :raises SolverError: from the model; the bag is finalised first.
@@ -400,6 +418,10 @@ def record_run(
         raise ValueError(f"publish_rate_hz must be > 0, got {publish_rate_hz!r}")
     if not max_hours > 0:
         raise ValueError(f"max_hours must be > 0, got {max_hours!r}")
+    selected = RECORDED_TOPICS if topics is None else tuple(topics)
+    unknown = sorted(set(selected) - set(RECORDED_TOPICS))
+    if unknown:
+        raise ValueError(f"unknown topics {unknown}; choose from {list(RECORDED_TOPICS)}")
     extra = dict(metadata or {})
     extra.setdefault("publish_rate_hz", f"{publish_rate_hz:g}")
     extra.setdefault("max_hours", f"{max_hours:g}")
@@ -415,8 +437,10 @@ def record_run(
     error: str | None = None
     try:
         for topic in RECORDED_TOPICS:
-            writer.add_topic(topic, TOPIC_TYPES[topic])
-        encoder = SampleEncoder(writer, SAMPLE_COLUMNS, bl.METRIC_NAMES)
+            if topic in selected:
+                writer.add_topic(topic, TOPIC_TYPES[topic])
+        diagnostics = diagnostics and "/diagnostics" in selected
+        encoder = SampleEncoder(writer, SAMPLE_COLUMNS, bl.METRIC_NAMES, selected)
 
         def diag() -> None:
             if diagnostics:
