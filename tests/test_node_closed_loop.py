@@ -9,12 +9,17 @@ parameters but *without* the core's built-in CPAP trigger
 CLI does).
 
 The controller reacts in wall time, so at real_time_factor r a reaction
-latency L delays CPAP by r * L simulated seconds (measured: ~0.05 s at r = 100,
-~0.5 s at r = 0, i.e. ~200x); s11 runs at r = 100, s13 as fast as possible.
+latency L delays CPAP by r * L simulated seconds (measured on 2 loaded cores:
+~0.05 s at r = 100, 0.3-0.8 s at r = 0, i.e. ~250x).  The TTF of these cells
+is steep in that delay (in-process: -0.2% at 0.5 s, -0.6% at 0.7 s, -2% at
+1 s), so the tests run at r = 100 (s11 ~25 s wall, s13 ~55 s wall, marked slow),
+which kept the delay at 0.05-0.65 s even with a load average of 6 on 2 cores;
+``make demo`` runs s11 at r = 0.
 """
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -47,7 +52,10 @@ def reference(name: str) -> tuple[float, float, int]:
     return float(patient.failure_time_s or 0.0), onset, len(metrics)
 
 
-@pytest.mark.parametrize("name,rtf", [("s11", 100.0), ("s13", 0.0)])
+@pytest.mark.parametrize("name,rtf", [
+    ("s11", 100.0),
+    pytest.param("s13", 100.0, marks=pytest.mark.slow),  # ~55 s wall
+])
 def test_closed_loop_reproduces_table5(ros_env: dict[str, str], tmp_path: Path,
                                        name: str, rtf: float) -> None:
     scenario = TABLE5[name]
@@ -84,8 +92,14 @@ def test_closed_loop_reproduces_table5(ros_env: dict[str, str], tmp_path: Path,
     onset = cpap[0].start_time_s
     controller_log = (tmp_path / "controller.log").read_text()
     assert "applying CPAP 5 cmH2O" in controller_log
+    applied = re.search(r"cpap_pressure = 5 from t = ([0-9.]+) s",
+                        (tmp_path / "patient.log").read_text())
+    assert applied, "the patient did not log the CPAP command"
+    trigger = next(b for b in breaths.msgs if b.f_rec_ei < scenario.cpap_trigger_f_rec)
+    delay = float(applied.group(1)) - (trigger.start_time_s + trigger.duration_s)
     print(f"{name}: closed-loop TTF {ttf:.1f} s vs in-process {ref_ttf:.1f} s "
           f"({(ttf / ref_ttf - 1) * 100:+.2f}%), CPAP from breath starting {onset:.1f} s "
-          f"(in-process {ref_onset:.1f} s), {len(breaths)} vs {ref_breaths} breaths, "
+          f"(in-process {ref_onset:.1f} s), applied {delay:.2f} s simulated after the trigger "
+          f"breath, {len(breaths)} vs {ref_breaths} breaths, "
           f"real_time_factor {rtf:g}, {wall:.1f} s wall")
     assert ttf == pytest.approx(ref_ttf, rel=0.02)

@@ -51,6 +51,7 @@ reset).
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 import threading
@@ -675,6 +676,10 @@ class PatientNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point ``patient_node``."""
+    # Fast DDS: hand the transport work of every publish to its writer thread
+    # instead of doing it in the simulation loop (with a subscriber on every
+    # stream this is ~2x faster at real_time_factor 0).  An explicit setting wins.
+    os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "ASYNCHRONOUS")
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: PatientNode | None = None
     thread: threading.Thread | None = None
