@@ -29,7 +29,7 @@ from test_node_support import RosClient, diag_values, start_node, write_params
 
 rclpy = pytest.importorskip("rclpy")
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 
 from preterm_lung_msgs.msg import BreathMetrics  # noqa: E402
 from preterm_lung_sim.model.params import to_flat_dict  # noqa: E402
@@ -85,6 +85,8 @@ def test_closed_loop_reproduces_table5(ros_env: dict[str, str], tmp_path: Path,
         finally:
             client.close()
     ttf = float(diag_values(diag.last)["ttf_s"])
+    assert diag.last.status[0].level == DiagnosticStatus.ERROR
+    assert "failure reached" in diag.last.status[0].message
     failed = breaths.last
     assert ttf == pytest.approx(failed.start_time_s + failed.duration_s)
     cpap = [b for b in breaths.msgs if b.p_ao_cmh2o == 5.0]

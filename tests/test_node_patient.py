@@ -317,6 +317,24 @@ def test_bad_params_file_exits_naming_parameter(ros_env: dict[str, str], tmp_pat
     assert name in err and "invalid parameter" in err, err
 
 
+@pytest.mark.parametrize("exe,args,expect", [
+    ("patient_node", ["--params-file", "@BROKEN@"], "params file"),
+    ("cpap_controller_node", ["-p", "trigger_frec:=1.5"], "trigger_frec"),
+    ("cpap_controller_node", ["-p", "cpap_cmh2o:=-5.0"], "cpap_cmh2o"),
+])
+def test_bad_start_arguments_exit_2(ros_env: dict[str, str], tmp_path: Path, exe: str,
+                                    args: list[str], expect: str) -> None:
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("foo: [\n")
+    args = [str(broken) if a == "@BROKEN@" else a for a in args]
+    with ProcessGroup(env=ros_env) as pg:
+        proc = pg.start([str(executable(exe, ros_env)), "--ros-args", *args],
+                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, (out, err)
+    assert expect in err and "Traceback" not in err, err
+
+
 def test_sigint_finalises_recording(ros_env: dict[str, str], tmp_path: Path) -> None:
     from preterm_lung_sim.recording.bag_reader import open_bag
 
@@ -349,3 +367,41 @@ def test_sigint_finalises_recording(ros_env: dict[str, str], tmp_path: Path) -> 
     states = [m for _, _, m in bag.messages(["/state"])]
     assert len(states) > 300
     assert any(m.p_ao_cmh2o == 4.0 for m in states) and states[0].p_ao_cmh2o == 0.0
+
+
+def test_namespaced_patient_and_larynx_command(ros_env: dict[str, str], tmp_path: Path) -> None:
+    """Relative names: a patient in /bed1 uses /bed1/... topics but the global /clock."""
+    log = tmp_path / "patient.log"
+    with ProcessGroup(env=ros_env) as pg:
+        proc = start_node(pg, "patient_node", [
+            "-r", "__ns:=/bed1", "--params-file", str(HIGH_CW),
+            "-p", "real_time_factor:=20.0"], log=log)
+        client = RosClient("ns_test_client")
+        try:
+            breath = client.subscribe("/bed1/breath", BreathMetrics, _qos.BREATH_QOS)
+            client.wait_for(lambda: len(breath) >= 2, START_TIMEOUT, "/bed1/breath", proc)
+            client.publish_float("/bed1/larynx_resistance", 200.0)
+            client.publish_float("/bed1/cpap_pressure", 3.0)
+
+            def seen() -> bool:
+                types = client.topic_types()
+                return "/bed1/larynx_resistance" in types and "/bed1/state" in types
+
+            client.wait_for(seen, 30, "namespaced topics", proc)
+            types = client.topic_types()
+            assert "/clock" in types and "/diagnostics" in types
+            assert "/state" not in types and "/breath" not in types
+            services = dict(client.node.get_service_names_and_types())
+            assert "/bed1/reset" in services and "/bed1/pause" in services
+
+            def braked() -> bool:
+                b = breath.last
+                return b.larynx_resistance_cmh2o_s_l == 200.0 and b.p_ao_cmh2o == 3.0
+
+            client.wait_for(braked, 30, "larynx 200 and CPAP 3 in /bed1/breath", proc)
+            n0 = len(breath)
+            client.wait_for(lambda: len(breath) >= n0 + 5, 30, "5 more breaths", proc)
+        finally:
+            client.close()
+    before = [b for b in breath.msgs if b.larynx_resistance_cmh2o_s_l == 20.0]
+    assert before and breath.last.eelv_ml > before[-1].eelv_ml + 1.0  # braking + CPAP keep volume

@@ -115,7 +115,12 @@ class CpapController(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point ``cpap_controller_node``."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - rcl's RCLError: bad --ros-args / params file
+        print(f"[cpap_controller] invalid arguments: {str(exc).splitlines()[0]}", file=sys.stderr,
+              flush=True)
+        return 2
     node: CpapController | None = None
     stop = threading.Event()
     try:

@@ -680,7 +680,12 @@ def main(args: list[str] | None = None) -> int:
     # instead of doing it in the simulation loop (with a subscriber on every
     # stream this is ~2x faster at real_time_factor 0).  An explicit setting wins.
     os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "ASYNCHRONOUS")
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - rcl's RCLError: bad --ros-args / params file
+        print(f"[patient] invalid arguments: {str(exc).splitlines()[0]}", file=sys.stderr,
+              flush=True)
+        return 2
     node: PatientNode | None = None
     thread: threading.Thread | None = None
     try:
