@@ -12,6 +12,7 @@ Starts the installed ``patient_node`` (config/high_cw.yaml, all topics at
    ``state`` publish period from 10 ms, from the publisher's source timestamps
    (the node's timing) and from the arrival times (node + DDS + client).
    Target: p99 < 2 ms.
+   ``delivery_rtf1_*``: publish (source timestamp) -> the client's callback.
 3. ``latency_rtf1_*``: wall time from publishing ``/cpap_pressure`` to the
    arrival of the first ``state`` sample whose ``p_ao_cmh2o`` carries the new
    value, commands sent at a random phase of the 10 ms sample cycle: a command
@@ -170,9 +171,12 @@ def bench_rtf1(seconds: float, n_commands: int) -> dict[str, float]:
         arrival: list[float] = []
         p_ao: list[float] = []
 
+        delivery: list[float] = []
+
         def on_state(msg: RespiratoryState, info: Any) -> None:
             arrival.append(time.monotonic())
             src.append(int(info["source_timestamp"]))
+            delivery.append((time.time_ns() - int(info["source_timestamp"])) * 1e-6)
             p_ao.append(msg.p_ao_cmh2o)
 
         p.node.create_subscription(RespiratoryState, "state", on_state, _qos.STREAM_QOS)
@@ -180,6 +184,7 @@ def bench_rtf1(seconds: float, n_commands: int) -> dict[str, float]:
         arrival.clear()
         src.clear()
         p_ao.clear()
+        delivery.clear()
         p.spin_for(seconds)
         src_periods = np.diff(np.array(src)) * 1e-9
         arr_periods = np.diff(np.array(arrival))
@@ -194,12 +199,15 @@ def bench_rtf1(seconds: float, n_commands: int) -> dict[str, float]:
             "jitter_rtf1_arrival_p99_ms": round(pct(arr_dev, 99), 3),
             "jitter_rtf1_arrival_max_ms": round(float(arr_dev.max()), 3),
             "rate_rtf1_hz": round((len(arrival) - 1) / (arrival[-1] - arrival[0]), 2),
+            "delivery_rtf1_p50_ms": round(pct(delivery, 50), 3),
+            "delivery_rtf1_p99_ms": round(pct(delivery, 99), 3),
         }
         print(f"real_time_factor 1: {len(src)} state samples, |period - 10 ms| p99 "
               f"{out['jitter_rtf1_source_p99_ms']} ms at the publisher, "
               f"{out['jitter_rtf1_arrival_p99_ms']} ms at arrival "
-              f"(max {out['jitter_rtf1_source_max_ms']} / {out['jitter_rtf1_arrival_max_ms']})",
-              flush=True)
+              f"(max {out['jitter_rtf1_source_max_ms']} / {out['jitter_rtf1_arrival_max_ms']}); "
+              f"publish -> client callback p50 {out['delivery_rtf1_p50_ms']} ms, p99 "
+              f"{out['delivery_rtf1_p99_ms']} ms", flush=True)
 
         pub = p.node.create_publisher(Float64, "cpap_pressure", _qos.COMMAND_QOS)
         p.spin_until(lambda: pub.get_subscription_count() > 0, 30.0, "patient subscription")
@@ -240,14 +248,21 @@ def main() -> None:
     ap.add_argument("--window", type=float, default=8.0, help="rtf0 measuring window (wall s)")
     ap.add_argument("--jitter-seconds", type=float, default=10.0, help="rtf1 window (wall s)")
     ap.add_argument("--commands", type=int, default=30, help="latency samples")
+    ap.add_argument("--parts", default="rtf0,rtf1", help="comma list of rtf0, rtf1")
     args = ap.parse_args()
+    parts = set(args.parts.split(","))
     result: dict[str, Any] = {"bench": "node_speed", "cpus": os.cpu_count(),
                               "domain_id": int(os.environ["ROS_DOMAIN_ID"])}
-    result.update(bench_rtf0(args.window))
-    result.update(bench_rtf1(args.jitter_seconds, args.commands))
+    result["publication_mode"] = os.environ.get("RMW_FASTRTPS_PUBLICATION_MODE",
+                                                "ASYNCHRONOUS (node default)")
+    result["load_average_1min"] = round(os.getloadavg()[0], 2)
     result["targets"] = {"rtf0_min": 100.0, "jitter_p99_max_ms": 2.0}
-    result["rtf0_target_met"] = result["rtf0_all_topics_subscribed"] >= 100.0
-    result["jitter_target_met"] = result["jitter_rtf1_source_p99_ms"] < 2.0
+    if "rtf0" in parts:
+        result.update(bench_rtf0(args.window))
+        result["rtf0_target_met"] = result["rtf0_all_topics_subscribed"] >= 100.0
+    if "rtf1" in parts:
+        result.update(bench_rtf1(args.jitter_seconds, args.commands))
+        result["jitter_target_met"] = result["jitter_rtf1_source_p99_ms"] < 2.0
     print(json.dumps(result))
 
 
