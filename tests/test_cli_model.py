@@ -110,3 +110,20 @@ def test_stability_json() -> None:
     assert nominal["parameter"] == "nominal" and nominal["stable"] is True
     assert len(nominal["eigenvalues"]) == 4
     assert len(rows) == 1 + 2 * 20
+
+
+def test_simulate_record_then_analyze_reports_the_same_ttf(tmp_path: Path) -> None:
+    scenario = tmp_path / "fast.yaml"
+    scenario.write_text("/**:\n  ros__parameters:\n    preset: high_cw\n"
+                        "    volume_loss:\n      gain: 0.5\n")
+    bag = tmp_path / "bag"
+    out = cli("simulate", str(scenario), "--record", str(bag), "--json")
+    assert out.returncode == 0, out.stderr
+    simulated = json.loads(out.stdout)
+    assert simulated["ttf_hours"] is not None
+    analysis = cli("analyze", str(bag), "--json")
+    assert analysis.returncode == 0, analysis.stderr
+    result = json.loads(analysis.stdout)
+    assert result["ttf_hours"] == pytest.approx(simulated["ttf_hours"], rel=1e-9)
+    assert result["breaths"] == simulated["breaths"]
+    assert result["truncated"] is False

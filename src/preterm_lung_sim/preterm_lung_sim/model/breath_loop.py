@@ -53,21 +53,24 @@ from .integrator import (
 )
 from .volume_loss import shifted_recruitment
 
+#: Tolerance of time comparisons (s): far above double spacing at any run length.
+TIME_EPS_S = 1e-9
+
 # ---- scenario constants ----
 (
     SC_RATE_VARIABLE, SC_VE_TARGET, SC_WINDOW, SC_APNEA, SC_APNEA_START, SC_APNEA_DUR,
     SC_CPAP_TRIGGER, SC_CPAP_P, SC_LOSS_ON, SC_LOSS_RULE, SC_BROWN_RATIO, SC_GAIN,
     SC_PERMANENT, SC_FAIL_LOSS, SC_AMUS, SC_PERIOD0, SC_RTOL, SC_ATOL, SC_HMAX,
-    SC_PERIOD_MIN, SC_PERIOD_MAX, SC_LOSS_DRIVE,
-) = range(22)
-N_SC = 22
+    SC_PERIOD_MIN, SC_PERIOD_MAX, SC_LOSS_DRIVE, SC_CLOSURE_BASIS,
+) = range(23)
+N_SC = 23
 
 # ---- loop state ----
 (
     LS_T0, LS_TAU, LS_BREATH, LS_IN_APNEA, LS_APNEA_DONE, LS_CPAP_ON, LS_FAILED,
-    LS_FAIL_TIME, LS_VT_COUNT, LS_VT_HEAD, LS_NEXT_SAMPLE, LS_STATUS,
-) = range(12)
-N_LS = 12
+    LS_FAIL_TIME, LS_VT_COUNT, LS_VT_HEAD, LS_NEXT_SAMPLE, LS_STATUS, LS_PREV_FREC,
+) = range(13)
+N_LS = 13
 
 # ---- per-breath metrics (order = BreathMetrics.msg fields after the header) ----
 METRIC_NAMES = (
@@ -183,10 +186,12 @@ def finish_breath(p: np.ndarray, sc: np.ndarray, ls: np.ndarray, acc: np.ndarray
             p_mid = 0.5 * (acc[ACC_Y_MIN + 2] + acc[ACC_Y_MAX + 2])
             f_drive = recruited_fraction(p_mid, p[ALPHA], p[GAMMA], p[CF], p[DF])
         c_f, d_f, gamma = shifted_recruitment(
-            p[CF], p[DF], p[GAMMA], f_drive, out[M_PIP], int(sc[SC_LOSS_RULE]),
-            sc[SC_BROWN_RATIO], sc[SC_GAIN], sc[SC_PERMANENT],
+            p[CF], p[DF], p[GAMMA], f_drive, f_rec_ei, ls[LS_PREV_FREC], out[M_PIP],
+            int(sc[SC_LOSS_RULE]), sc[SC_BROWN_RATIO], sc[SC_GAIN], sc[SC_PERMANENT],
+            int(sc[SC_CLOSURE_BASIS]),
         )
         p[CF], p[DF], p[GAMMA] = c_f, d_f, gamma
+        ls[LS_PREV_FREC] = f_rec_ei
         p[ALPHA] = recruitment_alpha(p[BETA], gamma, c_f, d_f)
     new_period = next_period(sc, ls, vt_buf, out[M_VT], apnea)
     ls[LS_T0] = t_end
@@ -218,24 +223,30 @@ def advance(t_target: float, y: np.ndarray, p: np.ndarray, sc: np.ndarray,
     n_s = 0
     n_b = 0
     o = np.empty(samples.shape[1] - 2 if samples.shape[1] > 2 else 18)
+    sampling = sample_period > 0.0
     while True:
-        t_now = ls[LS_T0] + ls[LS_TAU]
-        if t_now >= t_target - 1e-12:
+        # Compare times within the breath (tau), never absolute times: at
+        # t ~ 1e5 s the spacing of doubles (1.5e-11 s) exceeds any fixed
+        # 1e-12 tolerance and (T0 + P) - T0 != P.
+        tau_target = t_target - ls[LS_T0]
+        if ls[LS_TAU] >= tau_target - TIME_EPS_S:
             break
         if stop_on_failure and ls[LS_FAILED] != 0.0:
             break
         if n_b >= metrics.shape[0]:
             break
-        t_end_breath = ls[LS_T0] + p[PERIOD]
-        t_stop = min(t_target, t_end_breath)
-        sampling = sample_period > 0.0
+        tau_stop = min(tau_target, p[PERIOD])
+        hit_sample = False
         if sampling:
             if n_s >= samples.shape[0]:
                 break
-            if ls[LS_NEXT_SAMPLE] < t_now - 1e-12:
-                ls[LS_NEXT_SAMPLE] = math.ceil(t_now / sample_period - 1e-9) * sample_period
-            t_stop = min(t_stop, ls[LS_NEXT_SAMPLE])
-        tau_stop = t_stop - ls[LS_T0]
+            t_now = ls[LS_T0] + ls[LS_TAU]
+            if ls[LS_NEXT_SAMPLE] < t_now - TIME_EPS_S:
+                ls[LS_NEXT_SAMPLE] = math.ceil(t_now / sample_period - 1e-6) * sample_period
+            tau_sample = ls[LS_NEXT_SAMPLE] - ls[LS_T0]
+            if tau_sample <= tau_stop + TIME_EPS_S:
+                tau_stop = max(min(tau_sample, tau_stop), ls[LS_TAU])
+                hit_sample = True
         if tau_stop > ls[LS_TAU]:
             status = integrate(ls[LS_TAU], tau_stop, y, p, sc[SC_RTOL], sc[SC_ATOL],
                                sc[SC_HMAX], stats, acc)
@@ -244,15 +255,16 @@ def advance(t_target: float, y: np.ndarray, p: np.ndarray, sc: np.ndarray,
                 stats[ST_H] = 0.0
                 break
             ls[LS_TAU] = tau_stop
-        if sampling and abs(t_stop - ls[LS_NEXT_SAMPLE]) < 1e-9:
+        if hit_sample:
             outputs(ls[LS_TAU], y, p, o)
             samples[n_s, 0] = ls[LS_NEXT_SAMPLE]
             samples[n_s, 1] = ls[LS_BREATH]
             for i in range(o.shape[0]):
                 samples[n_s, 2 + i] = o[i]
             n_s += 1
-            ls[LS_NEXT_SAMPLE] += sample_period
-        if ls[LS_TAU] >= p[PERIOD] - 1e-12:
+            # Next multiple of the period, by index (no accumulated rounding).
+            ls[LS_NEXT_SAMPLE] = (round(ls[LS_NEXT_SAMPLE] / sample_period) + 1.0) * sample_period
+        if ls[LS_TAU] >= p[PERIOD] - TIME_EPS_S:
             if acc[ACC_COUNT] == 0.0:
                 reset_accumulator(acc)
             finish_breath(p, sc, ls, acc, vt_buf, metrics[n_b])

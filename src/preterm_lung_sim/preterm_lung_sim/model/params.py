@@ -168,6 +168,7 @@ class VolumeLoss:
     brown_volume_ratio: float = 2.0
     gain: float = 0.03138
     permanent_closure_fraction: float = 0.0
+    closed_fraction: str = "newly_closed"
     failure_volume_loss: float = 0.9
 
 
@@ -328,6 +329,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "breathing.rate_mode": ("constant", "variable"),
     "volume_loss.rule": ("brown_ratio", "brown_pip", "brown_cf"),
     "volume_loss.drive": ("ei", "ee", "mid"),
+    "volume_loss.closed_fraction": ("newly_closed", "all_closed"),
 }
 
 

@@ -19,7 +19,7 @@ from . import equations as eq
 from . import integrator as ig
 from .params import ParameterError, PatientParams
 from .static_curves import resting_point
-from .volume_loss import RULES
+from .volume_loss import CLOSURE_BASES, RULES
 
 #: Column names of a sample row: time, breath index, then the outputs.
 SAMPLE_COLUMNS = ("t_s", "breath_index", *eq.OUTPUT_NAMES)
@@ -59,6 +59,7 @@ def scenario_vector(p: PatientParams) -> np.ndarray:
     sc[bl.SC_BROWN_RATIO] = vl.brown_volume_ratio
     sc[bl.SC_GAIN] = vl.gain
     sc[bl.SC_PERMANENT] = vl.permanent_closure_fraction
+    sc[bl.SC_CLOSURE_BASIS] = CLOSURE_BASES[vl.closed_fraction]
     sc[bl.SC_FAIL_LOSS] = vl.failure_volume_loss
     sc[bl.SC_AMUS] = b.a_mus_cmh2o
     sc[bl.SC_PERIOD0] = 60.0 / b.rate_br_min
@@ -90,6 +91,7 @@ class Patient:
         self.p = eq.pack(self.params)
         self.sc = scenario_vector(self.params)
         self.ls = np.zeros(bl.N_LS)
+        self.ls[bl.LS_PREV_FREC] = -1.0  # no previous breath
         self.acc = ig.new_accumulator()
         self.vt_buf = np.zeros(self.params.breathing.rate_window_breaths)
         self.stats = np.zeros(ig.N_STATS)
@@ -176,10 +178,13 @@ class Patient:
         """Run until failure or ``max_hours``; return every breath's metrics."""
         max_time = max_hours * 3600.0
         parts = []
-        while not self.failed and self.t_s < max_time - 1e-9:
+        while not self.failed and self.t_s < max_time - 1e-6:
+            t_before = self.t_s
             parts.append(self.run_breaths(chunk_breaths, True, max_time))
             if progress is not None:
                 progress(self.t_s)
+            if self.t_s <= t_before:  # cannot happen; never spin
+                raise SolverError(f"no progress at t = {self.t_s:.6f} s")
         return np.concatenate(parts) if parts else np.empty((0, bl.N_MET))
 
     def _check_status(self) -> None:

@@ -38,24 +38,51 @@ def brown_proportion(open_fraction: float, volume_ratio: float) -> float:
     return (lam_open - 1.0) / (lam - 1.0)
 
 
+CLOSURE_NEWLY_CLOSED = 0
+CLOSURE_ALL_CLOSED = 1
+CLOSURE_BASES = {"newly_closed": CLOSURE_NEWLY_CLOSED, "all_closed": CLOSURE_ALL_CLOSED}
+
+
+@njit(cache=True)
+def permanent_closure(gamma: float, f_rec_ei: float, prev_f_rec_ei: float,
+                      permanent_fraction: float, basis: int) -> float:
+    """gamma_next = gamma (1 - %permanent * F_closed) (section "Progressive volume loss").
+
+    ``newly_closed`` (default): F_closed = (F_rec|EI,previous - F_rec|EI)/gamma,
+    the recruitable fraction that closed during this breath, so 10% of what
+    closes becomes permanent; with %permanent = 100% gamma tracks F_rec|EI ("F_rec|EI
+    becomes the new gamma"). ``all_closed``: F_closed = 1 - F_rec|EI/gamma, every
+    breath again (compounds: 10% of the whole closed fraction per breath).
+    The first breath (no previous value, ``prev_f_rec_ei`` < 0) uses gamma as
+    the previous value, where both readings agree. docs/model.md compares them.
+    """
+    if gamma <= 0.0 or permanent_fraction == 0.0:
+        return gamma
+    prev = gamma if (basis == CLOSURE_ALL_CLOSED or prev_f_rec_ei < 0.0) else prev_f_rec_ei
+    closed = min(max((prev - f_rec_ei) / gamma, 0.0), 1.0)
+    return gamma * (1.0 - permanent_fraction * closed)
+
+
 @njit(cache=True)
 def shifted_recruitment(
-    c_f: float, d_f: float, gamma: float, f_rec_ei: float, pip: float,
-    rule: int, volume_ratio: float, gain: float, permanent_fraction: float,
+    c_f: float, d_f: float, gamma: float, f_drive: float, f_rec_ei: float,
+    prev_f_rec_ei: float, pip: float, rule: int, volume_ratio: float, gain: float,
+    permanent_fraction: float, closure_basis: int = CLOSURE_NEWLY_CLOSED,
 ) -> tuple[float, float, float]:
-    """(c_F, d_F, gamma) for the next breath from this breath's F_rec at EI.
+    """(c_F, d_F, gamma) for the next breath.
 
-    gamma_next = gamma (1 - %permanent * F_closed) with F_closed = 1 - F_rec|EI.
+    ``f_drive`` is the open fraction entering Brown's proportion (read at the
+    driving point, ``volume_loss.drive``); gamma follows F_rec at EI.
     """
-    open_fraction = min(max(f_rec_ei, 0.0), 1.0)
-    closed = 1.0 - open_fraction
+    open_fraction = min(max(f_drive, 0.0), 1.0)
     excess = gain * (brown_proportion(open_fraction, volume_ratio) - 1.0)
     if rule == RULE_BROWN_PIP:
         c_next = c_f + excess * max(pip, 0.0)
     else:
         c_next = c_f * (1.0 + excess)
     d_next = d_f if rule == RULE_BROWN_CF else d_f * (1.0 + excess)
-    g_next = gamma * (1.0 - permanent_fraction * closed)
+    g_next = permanent_closure(gamma, f_rec_ei, prev_f_rec_ei, permanent_fraction,
+                               closure_basis)
     if not math.isfinite(c_next):
         c_next = c_f
     return c_next, d_next, g_next
