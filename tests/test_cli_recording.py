@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -174,7 +175,9 @@ class _Listener:
         self.node = rclpy.create_node("replay_listener", context=self.context)
         self.clock: list[tuple[float, int]] = []
         self.breaths: list[int] = []
-        self.node.create_subscription(Clock, "/clock", self._on_clock, subscription_qos("/clock"))
+        clock_qos = subscription_qos("/clock")
+        clock_qos.depth = 5000  # best effort as the replayed publisher; deep: no drops if slow
+        self.node.create_subscription(Clock, "/clock", self._on_clock, clock_qos)
         self.node.create_subscription(BreathMetrics, "/breath",
                                       lambda m: self.breaths.append(m.breath_index),
                                       dict_to_profile(default_qos("/breath")[0], "/breath"))
@@ -231,3 +234,35 @@ def test_replay_timing(rate: float, bag: str, bags: dict[str, Path], ros_env: di
     assert wall == pytest.approx(sim / rate, rel=0.05), (wall, sim, rate)
     sims = [c[1] for c in clock]
     assert sims == sorted(sims)
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_simulate_record_signal_finalises(sig: int, code: int, ros_env: dict[str, str],
+                                          process_group: ProcessGroup, tmp_path: Path) -> None:
+    """SIGINT/SIGTERM during ``simulate --record``: a complete (not truncated) bag."""
+    from preterm_lung_sim.recording.analysis import analyze_bag
+    from preterm_lung_sim.recording.bag_reader import BagError, open_bag
+
+    bag_dir = tmp_path / "sig"
+    proc = process_group.start([*CLI, "simulate", "s5", "--max-hours", "24", "--record",
+                                str(bag_dir)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+
+    def breaths() -> int:
+        try:
+            return analyze_bag(bag_dir).breaths
+        except BagError:
+            return 0
+
+    deadline = time.monotonic() + 60
+    while breaths() < 120 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == code, err
+    bag = open_bag(bag_dir)
+    assert not bag.truncated
+    assert bag.metadata["result"]["error"].startswith(
+        "KeyboardInterrupt" if sig == signal.SIGINT else "SystemExit")
+    assert analyze_bag(bag_dir).breaths >= 120

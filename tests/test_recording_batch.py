@@ -311,3 +311,32 @@ def test_state_only_recording_recomputes_breaths(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown topics"):
         record_run(Patient(params), tmp_path / "bad", max_hours=0.01, topics=["/nope"])
     assert not (tmp_path / "bad").exists()
+
+
+def test_disk_full_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import errno
+
+    from preterm_lung_sim.recording import batch as batch_mod
+    from preterm_lung_sim.recording.mcap_writer import McapFileWriter
+
+    class Full:
+        f_bavail, f_frsize = 10, 4096
+
+    monkeypatch.setattr(batch_mod.os, "statvfs", lambda _p: Full())
+    with pytest.raises(RecordingError, match="MB free"):
+        record_run(Patient(S3), tmp_path / "full", max_hours=0.01)
+    assert not (tmp_path / "full").exists()
+    monkeypatch.undo()
+
+    calls = {"n": 0}
+    original = McapFileWriter._write
+
+    def failing_write(self: McapFileWriter, data: bytes) -> None:
+        calls["n"] += 1
+        if calls["n"] > 12:  # header and the first chunks go through, then the disk is full
+            raise OSError(errno.ENOSPC, "No space left on device")
+        original(self, data)
+
+    monkeypatch.setattr(McapFileWriter, "_write", failing_write)
+    with pytest.raises(RecordingError, match="No space left on device"):
+        record_run(Patient(S3), tmp_path / "enospc", max_hours=0.1, chunk_s=5.0)

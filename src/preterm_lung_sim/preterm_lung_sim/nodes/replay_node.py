@@ -10,15 +10,19 @@ was not recorded.
 from __future__ import annotations
 
 import argparse
+import queue
 import sys
+import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from typing import Any
 
 from preterm_lung_sim.recording.bag_reader import BagError, open_bag
 from preterm_lung_sim.recording.definitions import CLOCK
 
 CLOCK_PERIOD_NS = 10_000_000  # synthesised /clock at most 100 Hz
+BATCH = 256  # messages per prefetched batch
+PREFETCH_BATCHES = 256  # bounded read-ahead (~65k messages)
 
 
 class _Replayer:
@@ -92,19 +96,65 @@ class _Replayer:
             except Exception:  # noqa: BLE001  (best effort publishers / older rmw)
                 continue
 
+    def _batches(self) -> Iterator[list[tuple[str, int, bytes]]]:
+        """The selected messages in file order, in lists of up to BATCH messages."""
+        batch: list[tuple[str, int, bytes]] = []
+        for topic, _msgtype, log_ns, data in self.bag.raw_messages(list(self.publishers)):
+            batch.append((topic, log_ns, data))
+            if len(batch) >= BATCH:
+                yield batch
+                batch = []
+        if batch:
+            yield batch
+
     def play_once(self, rate: float) -> int:
-        """Publish all selected messages once; return the number published."""
-        start = time.monotonic()
+        """Publish all selected messages once; return the number published.
+
+        A reader thread decompresses and indexes the chunks ahead (bounded
+        queue), so loading a chunk does not delay the publishing schedule,
+        which is anchored at the first message.
+        """
+        prefetch: queue.Queue[Any] = queue.Queue(maxsize=PREFETCH_BATCHES)
+        stop = threading.Event()
+
+        def reader() -> None:
+            try:
+                for batch in self._batches():
+                    while not stop.is_set():
+                        try:
+                            prefetch.put(batch, timeout=0.1)
+                            break
+                        except queue.Full:
+                            continue
+                    if stop.is_set():
+                        return
+                prefetch.put(None)
+            except BaseException as exc:  # noqa: BLE001  (re-raised in the player thread)
+                prefetch.put(exc)
+
+        thread = threading.Thread(target=reader, name="replay-reader", daemon=True)
+        thread.start()
+        start = 0.0
         t0: int | None = None
         count = 0
         self._last_clock_ns = None
-        for topic, _msgtype, log_ns, data in self.bag.raw_messages(list(self.publishers)):
-            if t0 is None:
-                t0 = log_ns
-            _sleep_until(start + (log_ns - t0) * 1e-9 / rate)
-            self._publish_clock(log_ns)
-            self.publishers[topic].publish(data)
-            count += 1
+        try:
+            while True:
+                item = prefetch.get()
+                if item is None:
+                    break
+                if isinstance(item, BaseException):
+                    raise item
+                for topic, log_ns, data in item:
+                    if t0 is None:
+                        t0, start = log_ns, time.monotonic()
+                    _sleep_until(start + (log_ns - t0) * 1e-9 / rate)
+                    self._publish_clock(log_ns)
+                    self.publishers[topic].publish(data)
+                    count += 1
+        finally:
+            stop.set()
+            thread.join(timeout=2.0)
         return count
 
 

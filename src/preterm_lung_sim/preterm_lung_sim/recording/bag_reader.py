@@ -499,18 +499,16 @@ class Bag:
         for view in self.iter_chunks(topics):
             if not view.index:
                 continue
-            if len(view.index) == 1:
-                ((cid, rows),) = view.index.items()
-                order = [(int(t), int(o), cid) for t, o in rows.tolist()]
-            else:
-                order = sorted(
-                    (int(o), int(t), cid)
-                    for cid, rows in view.index.items()
-                    for t, o in rows.tolist()
-                )
-                order = [(t, o, cid) for o, t, cid in order]
+            cids = np.concatenate(
+                [np.full(len(rows), cid, dtype=np.int64) for cid, rows in view.index.items()]
+            )
+            rows = np.concatenate(list(view.index.values()))
+            if len(view.index) > 1:
+                order = np.argsort(rows[:, 1], kind="stable")  # file order across channels
+                rows, cids = rows[order], cids[order]
+            entries = zip(rows[:, 0].tolist(), rows[:, 1].tolist(), cids.tolist(), strict=True)
             names: dict[int, tuple[str, str]] = {}
-            for log_time, offset, cid in order:
+            for log_time, offset, cid in entries:
                 info = names.get(cid)
                 if info is None:
                     channel = self._channels.get(cid)

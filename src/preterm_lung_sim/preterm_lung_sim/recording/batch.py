@@ -27,8 +27,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import platform
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -37,7 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .bag_writer import BagWriter
+from .bag_writer import BagWriter, RecordingError
 from .cdr import fill_prefix, fill_stamp, layout, row_dtype_cached
 from .definitions import (
     BREATH_METRICS,
@@ -380,6 +383,66 @@ def _status(patient: Patient) -> tuple[int, str]:
     return 0, "running"
 
 
+#: ``record_run`` refuses to start with less free space than this on the target file system.
+MIN_FREE_BYTES = 64 * 1024 * 1024
+
+
+def _check_free_space(path: Path) -> None:
+    """A clear error at start when the target file system is (nearly) full."""
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    try:
+        stat = os.statvfs(probe)
+    except OSError:
+        return  # BagWriter reports unusable paths
+    free = stat.f_bavail * stat.f_frsize
+    if free < MIN_FREE_BYTES:
+        raise RecordingError(
+            f"cannot record to {path}: only {free / 1e6:.1f} MB free on its file system "
+            f"(a simulated hour takes about 85 MB)"
+        )
+
+
+def _terminate_as_exit() -> Callable[[], None]:
+    """While recording, SIGTERM raises SystemExit(143) so the bag is finalised.
+
+    Only in the main thread (signal handlers cannot be set elsewhere); returns
+    the function restoring the previous handler.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(signum: int, _frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except (ValueError, OSError):
+        return lambda: None
+    return lambda: signal.signal(signal.SIGTERM, previous)
+
+
+def _finalise(
+    writer: BagWriter, commands: list[dict[str, Any]], summary: dict[str, Any], failing: bool
+) -> None:
+    """Closing metadata + summary; while another error propagates, do not mask it."""
+    if writer.closed:
+        return
+    try:
+        writer.add_metadata("command_history", {"commands": commands})
+        writer.add_metadata("result", summary)
+    except RecordingError:
+        if not failing:
+            raise
+    finally:
+        try:
+            writer.close()
+        except RecordingError:
+            if not failing:
+                raise
+
+
 def record_run(
     patient: Patient,
     path: str | Path,
@@ -427,6 +490,7 @@ def record_run(
     extra.setdefault("max_hours", f"{max_hours:g}")
     extra.setdefault("stop_on_failure", str(bool(stop_on_failure)))
     meta = run_metadata(patient.params, str(extra.pop("recorder", "preterm-lung simulate")), extra)
+    _check_free_space(Path(path))
     writer = BagWriter(path, metadata=meta, compression=compression)
     t_wall = time.monotonic()
     period = 1.0 / publish_rate_hz
@@ -435,6 +499,7 @@ def record_run(
     commands: list[dict[str, Any]] = []
     last_cmd: dict[str, float] = {}
     error: str | None = None
+    restore = _terminate_as_exit()
     try:
         for topic in RECORDED_TOPICS:
             if topic in selected:
@@ -471,6 +536,7 @@ def record_run(
         error = f"{type(exc).__name__}: {exc}"
         raise
     finally:
+        restore()
         result = RecordResult(
             path=Path(path),
             simulated_s=patient.t_s,
@@ -483,22 +549,17 @@ def record_run(
             bytes=0,
             commands=commands,
         )
-        if not writer.closed:
-            writer.add_metadata("command_history", {"commands": commands})
-            writer.add_metadata(
-                "result",
-                {
-                    "simulated_s": result.simulated_s,
-                    "samples": samples,
-                    "breaths": breaths,
-                    "failed": result.failed,
-                    "failure_time_s": result.failure_time_s,
-                    "ttf_hours": result.ttf_hours,
-                    "wall_s": round(result.wall_s, 3),
-                    "error": error or "",
-                },
-            )
-            writer.close()
+        summary = {
+            "simulated_s": result.simulated_s,
+            "samples": samples,
+            "breaths": breaths,
+            "failed": result.failed,
+            "failure_time_s": result.failure_time_s,
+            "ttf_hours": result.ttf_hours,
+            "wall_s": round(result.wall_s, 3),
+            "error": error or "",
+        }
+        _finalise(writer, commands, summary, failing=error is not None)
     result.bytes = writer.mcap_path.stat().st_size
     result.messages = writer.message_count
     return result
