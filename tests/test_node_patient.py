@@ -390,7 +390,13 @@ def test_namespaced_patient_and_larynx_command(ros_env: dict[str, str], tmp_path
             client.wait_for(seen, 30, "namespaced topics", proc)
             types = client.topic_types()
             assert "/clock" in types and "/diagnostics" in types
-            assert "/state" not in types and "/breath" not in types
+            node = client.node
+            for topic in ("/bed1/state", "/bed1/breath", "/clock", "/diagnostics"):
+                assert [i.node_namespace for i in node.get_publishers_info_by_topic(topic)
+                        if i.node_name == "patient"] == ["/bed1"], topic
+            for topic in ("/state", "/breath"):  # (other tests' clients may subscribe here)
+                assert not [i for i in node.get_publishers_info_by_topic(topic)
+                            if i.node_namespace == "/bed1"], topic
             services = dict(client.node.get_service_names_and_types())
             assert "/bed1/reset" in services and "/bed1/pause" in services
 
