@@ -94,6 +94,26 @@ def test_sigkill_mid_write(tmp_path: Path) -> None:
     assert (bag_dir / "metadata.yaml").is_file()
 
 
+def test_background_flush_without_further_writes(tmp_path: Path) -> None:
+    """Buffered messages reach the disk within the flush interval though nothing else comes."""
+    w = BagWriter(tmp_path / "idle", flush_interval_s=0.2)
+    try:
+        for i in range(50):
+            w.write_dict("/volume", i * 10_000_000, {"data": float(i)})
+        deadline = time.monotonic() + 10
+        got: list[float] = []
+        while time.monotonic() < deadline:
+            got = [m.data for _, _, m in open_bag(tmp_path / "idle").messages()]
+            if got:
+                break
+            time.sleep(0.05)
+        assert got == [float(i) for i in range(50)]
+        assert open_bag(tmp_path / "idle").truncated  # still being written
+    finally:
+        w.close()
+    assert not open_bag(tmp_path / "idle").truncated
+
+
 def test_bad_files(tmp_path: Path) -> None:
     with pytest.raises(BagError, match="no such bag"):
         open_bag(tmp_path / "missing")

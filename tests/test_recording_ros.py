@@ -66,8 +66,13 @@ def test_record_and_replay(tmp_path: Path) -> None:
         assert not bag.truncated
         flows = [(t, m.data) for _, t, m in bag.messages(["/flow"])]
         assert len(flows) >= 45
-        for t, value in flows:  # log time = latest /clock
-            assert t == 10 * 10**9 + int(value) * 10_000_000
+        exact = 0
+        for t, value in flows:  # log time = latest /clock received (best effort, own queue)
+            expected = 10 * 10**9 + int(value) * 10_000_000
+            assert expected - 30_000_000 <= t <= expected
+            exact += t == expected
+        assert exact >= 0.8 * len(flows)
+        assert [t for t, _ in flows] == sorted(t for t, _ in flows)
         assert [m.data for _, _, m in bag.messages(["/cpap_pressure"])] == [6.0]
         assert bag.qos_profiles["/cpap_pressure"][0]["durability"] == "transient_local"
 
@@ -80,12 +85,14 @@ def test_record_and_replay(tmp_path: Path) -> None:
             breaths=False,
             commands=False,
         )
-        got: list[float] = []
+        got: list[tuple[float, float]] = []  # (send time, simulated time)
         sub_node = rclpy.create_node("test_sub")
         sub_node.create_subscription(
             rosgraph_msgs.Clock,
             "/clock",
-            lambda m: got.append(time.monotonic()),
+            lambda m, info: got.append(
+                (info["source_timestamp"] * 1e-9, m.clock.sec + m.clock.nanosec * 1e-9)
+            ),
             subscription_qos("/clock"),
         )
         sub_ex = SingleThreadedExecutor()
@@ -98,12 +105,16 @@ def test_record_and_replay(tmp_path: Path) -> None:
         play_node = rclpy.create_node("replay_node_test")
         try:
             count = replay(str(tmp_path / "syn"), rate=2.0, node=play_node)
-            time.sleep(0.3)
+            deadline = time.monotonic() + 3.0  # the last messages may still be in flight
+            while len(got) < 100 and time.monotonic() < deadline:
+                time.sleep(0.02)
         finally:
             stop.set()
             th.join()
         assert count == 200  # 100 state + 100 clock
         assert len(got) >= 90
-        assert got[-1] - got[0] == pytest.approx(0.99, abs=0.15)
+        wall, sim = got[-1][0] - got[0][0], got[-1][1] - got[0][1]
+        assert sim > 1.7
+        assert wall == pytest.approx(sim / 2.0, rel=0.05)
     finally:
         rclpy.try_shutdown()

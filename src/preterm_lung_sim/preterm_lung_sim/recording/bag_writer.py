@@ -92,6 +92,9 @@ class BagWriter:
     :param chunk_size: uncompressed chunk size threshold in bytes.
     :param flush_interval_s: wall-time interval of forced chunk close + fsync.
     :param compression_level: zstd level (default 3).
+    :param background_flush: a daemon thread flushes buffered messages once
+        ``flush_interval_s`` has passed even when no further message arrives
+        (a paused or stopped publisher); writes also flush when it is due.
     """
 
     def __init__(
@@ -102,6 +105,7 @@ class BagWriter:
         chunk_size: int = 1 << 20,
         flush_interval_s: float = 1.0,
         compression_level: int | None = None,
+        background_flush: bool = True,
     ) -> None:
         if compression not in _COMPRESSION:
             raise RecordingError(f"unknown compression {compression!r} (zstd, lz4, none)")
@@ -118,6 +122,9 @@ class BagWriter:
         self._closed = False
         self._closing = False
         self._lock = threading.RLock()
+        self._dirty = False
+        self._flush_error: RecordingError | None = None
+        self._stop_flusher = threading.Event()
         self._stream = self._create_file()
         self._writer = McapFileWriter(
             self._stream,
@@ -135,6 +142,21 @@ class BagWriter:
         if self._custom_data:
             self.add_metadata("run", dict(self._custom_data))
         self.flush()
+        if background_flush:
+            threading.Thread(target=self._flush_loop, name="bag-flush", daemon=True).start()
+
+    def _flush_loop(self) -> None:
+        """Background: flush buffered data that has waited ``flush_interval_s``."""
+        while not self._stop_flusher.wait(max(0.01, self.flush_interval_s / 4)):
+            with self._lock:
+                if self._closed or self._closing:
+                    return
+                if self._dirty and time.monotonic() - self._last_flush >= self.flush_interval_s:
+                    try:
+                        self.flush()
+                    except RecordingError as exc:  # reported by the next write
+                        self._flush_error = exc
+                        return
 
     # ------------------------------------------------------------------ setup
     def _create_file(self):
@@ -231,6 +253,7 @@ class BagWriter:
         with self._lock:
             self._check_open()
             info = self._topics.get(topic) or self._info(topic)
+            self._dirty = True
             try:
                 self._writer.add_message(info.channel_id, info.count, log_time_ns, publish, data)
             except OSError as exc:
@@ -264,6 +287,7 @@ class BagWriter:
         starting at its ``next_sequence``.
         """
         self._check_open()
+        self._dirty = True
         index = {}
         for topic, (times, offsets) in entries.items():
             info = self._info(topic)
@@ -297,11 +321,14 @@ class BagWriter:
     def add_metadata(self, name: str, data: dict[str, Any]) -> None:
         """Write an MCAP metadata record (values coerced to str, structures as JSON)."""
         self._check_open()
+        self._dirty = True
         record = to_metadata_record(data)
         self._guard(lambda: self._writer.add_metadata(name, record))
 
     # -------------------------------------------------------------- lifecycle
     def _check_open(self) -> None:
+        if self._flush_error is not None:
+            raise self._flush_error
         if self._closed or self._closing:
             raise RecordingError(f"bag {self.bag_dir} is closed")
 
@@ -315,6 +342,7 @@ class BagWriter:
         self._guard(lambda: os.fsync(self._stream.fileno()))
         self._write_metadata_yaml()
         self._last_flush = time.monotonic()
+        self._dirty = False
 
     @_locked
     def close(self) -> None:
@@ -325,6 +353,7 @@ class BagWriter:
         if self._closed or self._closing:
             return
         self._closing = True
+        self._stop_flusher.set()
         try:
             self._guard(self._writer.finish)
             self._guard(self._stream.flush)

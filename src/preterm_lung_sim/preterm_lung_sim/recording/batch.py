@@ -397,7 +397,7 @@ def _check_free_space(path: Path) -> None:
     except OSError:
         return  # BagWriter reports unusable paths
     free = stat.f_bavail * stat.f_frsize
-    if free < MIN_FREE_BYTES:
+    if stat.f_blocks > 0 and free < MIN_FREE_BYTES:  # f_blocks 0: a pseudo file system
         raise RecordingError(
             f"cannot record to {path}: only {free / 1e6:.1f} MB free on its file system "
             f"(a simulated hour takes about 85 MB)"
