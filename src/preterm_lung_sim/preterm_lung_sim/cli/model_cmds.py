@@ -242,6 +242,28 @@ def table5_markdown(cells: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def table5_summary(cells: list[dict[str, Any]], tolerance: float = 0.15) -> str:
+    """Which cells are within ``tolerance`` of the paper, and the worst ones."""
+    ok = [c for c in cells if c["ratio"] is not None and abs(c["ratio"] - 1.0) <= tolerance]
+    off = sorted((c for c in cells if c not in ok),
+                 key=lambda c: -abs(math.log(c["ratio"])) if c["ratio"] else -math.inf)
+    lines = [f"**{len(ok)} of {len(cells)} cells within {tolerance:.0%} of the paper.**"]
+    if off:
+        lines.append("Outside: " + ", ".join(
+            f"{c['scenario']} {c['variant']} (x{_fmt(c['ratio'], 2)})" for c in off) + ".")
+    lines += [
+        "",
+        "Why the CPAP rows (s11-s14) and the permanent-closure rows depart: the paper does "
+        "not state its breath-to-breath rule; every candidate reading was calibrated on "
+        "simulation 3 and none reproduces both the chest-wall effect and the CPAP benefit "
+        "(docs/model.md, 'Volume-loss rule', with the table of candidates). The chosen "
+        "reading under-predicts the time CPAP buys; the gamma reading that follows the "
+        "paper's text shortens TTF by 1-2% where the paper has 10% (docs/model.md, "
+        "'Permanent closure').",
+    ]
+    return "\n".join(lines)
+
+
 def cmd_table5(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     cells = run_table5(args.jobs, args.scenarios, progress=not args.json)
@@ -334,7 +356,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         "",
         "## Table 5: time to failure (hours to 90% volume loss)",
         "",
+        "Volume-loss rule: the calibrated default (docs/model.md, 'Volume-loss rule'); "
+        "simulation 3, constant f, is the calibration target.",
+        "",
         table5_markdown(cells),
+        "",
+        table5_summary(cells),
         "",
         "## Appendix: stability (high C_w, P_mus,C = -A_mus)",
         "",

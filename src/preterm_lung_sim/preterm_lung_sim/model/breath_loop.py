@@ -171,14 +171,17 @@ def finish_breath(p: np.ndarray, sc: np.ndarray, ls: np.ndarray, acc: np.ndarray
     breath_metrics(p, ls, acc, period, out)
     t_end = ls[LS_T0] + period
     f_rec_ei = out[M_FREC_EI]
-    if ls[LS_FAILED] == 0.0 and out[M_LOSS] >= sc[SC_FAIL_LOSS]:
+    # The apnea is not a breath: the breath-to-breath mechanisms (failure
+    # check, CPAP trigger, volume-loss update) skip it (docs/model.md, "Apnea").
+    if not apnea and ls[LS_FAILED] == 0.0 and out[M_LOSS] >= sc[SC_FAIL_LOSS]:
         ls[LS_FAILED] = 1.0
         ls[LS_FAIL_TIME] = t_end
     out[M_FAILED] = ls[LS_FAILED]
-    if sc[SC_CPAP_TRIGGER] > 0.0 and ls[LS_CPAP_ON] == 0.0 and f_rec_ei < sc[SC_CPAP_TRIGGER]:
+    if (not apnea and sc[SC_CPAP_TRIGGER] > 0.0 and ls[LS_CPAP_ON] == 0.0
+            and f_rec_ei < sc[SC_CPAP_TRIGGER]):
         ls[LS_CPAP_ON] = 1.0
         p[PAO] = sc[SC_CPAP_P]
-    if sc[SC_LOSS_ON] != 0.0:
+    if sc[SC_LOSS_ON] != 0.0 and not apnea:
         f_drive = f_rec_ei
         if sc[SC_LOSS_DRIVE] == 1.0:
             f_drive = recruited_fraction(acc[ACC_Y_MIN + 2], p[ALPHA], p[GAMMA], p[CF], p[DF])

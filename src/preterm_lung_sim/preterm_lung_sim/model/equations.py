@@ -121,17 +121,26 @@ def upper_airway_terms(flow: float, p: np.ndarray) -> tuple[float, float]:
 
 
 @njit(cache=True)
-def rhs(tau: float, y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
-    """Right-hand side of Eq (4); ``tau`` is the time within the breath."""
-    flow, v_c, p_el, p_ve = y[0], y[1], y[2], y[3]
+def loop_terms(tau: float, y: np.ndarray,
+               p: np.ndarray) -> tuple[float, float, float, float, float, float, float]:
+    """V_A, P_cw, P_tm, P_mus, R_s, R_c, R_u of one state (Eqs 5-13), internal units."""
+    flow, v_c, p_el = y[0], y[1], y[2]
     v_a = lung_volume(p_el, p)
-    c_a = alveolar_compliance_terms(p_el, p[VC], p[K], p[ALPHA], p[GAMMA], p[CF], p[DF])[0]
     p_cw = chest_wall_pressure(v_a + v_c, p[AW], p[BW], p[CW], p[DW])
     p_tm = transmural_pressure(v_c, p[VCMAX], p[CC], p[DC])
     p_mus = muscle_pressure(tau, p[PERIOD], p[AMUS])
     r_s = small_airway_resistance(v_a, p[RSM], p[RSD], p[KS], p[RV], p[TLC])
     r_c = collapsible_airway_resistance(v_c, p[KC], p[VCMAX])
     r_u = upper_airway_terms(flow, p)[0]
+    return v_a, p_cw, p_tm, p_mus, r_s, r_c, r_u
+
+
+@njit(cache=True)
+def rhs(tau: float, y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """Right-hand side of Eq (4); ``tau`` is the time within the breath."""
+    flow, p_el, p_ve = y[0], y[2], y[3]
+    v_a, p_cw, p_tm, p_mus, r_s, r_c, r_u = loop_terms(tau, y, p)
+    c_a = alveolar_compliance_terms(p_el, p[VC], p[K], p[ALPHA], p[GAMMA], p[CF], p[DF])[0]
     flow_a = (p_tm - p_el - p_ve) / r_s
     out[0] = (p[PAO] - (r_u + r_c) * flow - p_tm - p_cw - p_mus) / p[IU]
     out[1] = flow - flow_a
@@ -189,13 +198,7 @@ def jacobian(tau: float, y: np.ndarray, p: np.ndarray, jac: np.ndarray, dfdt: np
 def outputs(tau: float, y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
     """Every derived signal of one state (pressures cmH2O, R in cmH2O s/L)."""
     flow, v_c, p_el, p_ve = y[0], y[1], y[2], y[3]
-    v_a = lung_volume(p_el, p)
-    p_cw = chest_wall_pressure(v_a + v_c, p[AW], p[BW], p[CW], p[DW])
-    p_tm = transmural_pressure(v_c, p[VCMAX], p[CC], p[DC])
-    p_mus = muscle_pressure(tau, p[PERIOD], p[AMUS])
-    r_s = small_airway_resistance(v_a, p[RSM], p[RSD], p[KS], p[RV], p[TLC])
-    r_c = collapsible_airway_resistance(v_c, p[KC], p[VCMAX])
-    r_u = upper_airway_terms(flow, p)[0]
+    v_a, p_cw, p_tm, p_mus, r_s, r_c, r_u = loop_terms(tau, y, p)
     p_pl = p_cw + p_mus
     out[O_PAO] = p[PAO]
     out[O_PPL] = p_pl
