@@ -64,7 +64,8 @@ def test_process_group_kills_stubborn_children(ros_env):
     code = ("import signal, subprocess, sys, time\n"
             "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
             "c = subprocess.Popen([sys.executable, '-c', "
-            "'import signal,time; signal.signal(signal.SIGINT, signal.SIG_IGN); time.sleep(600)'])\n"
+            "'import signal,time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+            "time.sleep(600)'])\n"
             "print(c.pid, flush=True)\n"
             "time.sleep(600)\n")
     t0 = time.monotonic()
