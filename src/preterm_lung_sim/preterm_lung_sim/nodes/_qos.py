@@ -16,6 +16,8 @@ commands               reliable     transient_local  keep_last 1   "latched": a 
 ``/clock``             best_effort  volatile         keep_last 1   as rclcpp ``ClockQoS`` and
                                                                    rclpy's TimeSource subscription
 ``/diagnostics``       reliable     volatile         keep_last 10  ROS default
+``breath_ack``         reliable     volatile         keep_last 100 lockstep acknowledgements
+(controller -> patient)                                            (``breath_sync``)
 =====================  ===========  ===============  ============  ==========================
 
 ``rosbag_profile(name)`` gives the same profiles in the rosbag2 YAML form used by
@@ -46,6 +48,10 @@ COMMAND_QOS = QoSProfile(
 CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+)
+ACK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=100,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
 DIAGNOSTICS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10,

@@ -12,7 +12,11 @@ Parameters: ``trigger_frec`` (default 0.9, in (0, 1]), ``cpap_cmh2o``
 (default 5.0, in [0, 30]), ``use_sim_time`` (default **true**: the node's
 clock follows the patient's ``/clock``; log stamps are simulated time).
 Invalid values stop the node at start (exit code 2) and are rejected at run
-time.  A ``breath`` message with ``failed`` set is logged once.
+time.  After handling each breath (and after publishing CPAP, if this breath
+triggered it) the node publishes ``breath_ack`` (std_msgs/UInt32, the breath
+index), which a patient started with ``breath_sync:=true`` waits for, so the
+loop is closed at the breath boundary whatever the wall-clock latency.  A
+``breath`` message with ``failed`` set is logged once.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, UInt32
 
 from preterm_lung_msgs.msg import BreathMetrics
 
@@ -77,6 +81,7 @@ class CpapController(Node):
         self.failure_logged = False
         self.breaths = 0
         self.pub = self.create_publisher(Float64, "cpap_pressure", _qos.COMMAND_QOS)
+        self.ack = self.create_publisher(UInt32, "breath_ack", _qos.ACK_QOS)
         self.create_subscription(BreathMetrics, "breath", self._on_breath, _qos.BREATH_QOS)
         self.get_logger().info(
             f"waiting for F_rec,EI < {self.trigger_frec:g} on {self.resolve_topic_name('breath')}"
@@ -96,6 +101,13 @@ class CpapController(Node):
         return SetParametersResult(successful=True)
 
     def _on_breath(self, msg: BreathMetrics) -> None:
+        try:
+            self._decide(msg)
+        finally:
+            # after any command: a patient in lockstep (breath_sync) goes on now
+            self.ack.publish(UInt32(data=msg.breath_index))
+
+    def _decide(self, msg: BreathMetrics) -> None:
         self.breaths += 1
         if msg.failed and not self.failure_logged:
             self.failure_logged = True

@@ -28,6 +28,12 @@ Subscribed: ``cpap_pressure`` (Float64, cmH2O airway-opening pressure,
     expiratory R_u,m, accepted range [1, 5000]; 20 = normal, 200 = braking).
     Invalid commands (NaN, inf, out of range) are rejected (throttled warning
     + diagnostics WARN); the last valid value stays in force.
+    ``breath_ack`` (std_msgs/UInt32, a breath index): with ``breath_sync``
+    and a ``breath_ack`` publisher in the graph, the loop holds after each
+    breath until a controller acknowledges it
+    (lockstep, so a controller's reaction is independent of wall-clock
+    latency; ``cpap_controller_node`` sends acks), or ``breath_sync_timeout_s``
+    passes (then it continues without lockstep until the next ack).
 Services: ``reset`` (std_srvs/Trigger) restarts the patient at its initial
     conditions (physiological time, breath_index restart at 0) with the current
     parameters and the command values in force; published stamps and /clock
@@ -77,7 +83,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, UInt32
 from std_srvs.srv import SetBool, Trigger
 
 from preterm_lung_msgs.msg import BreathMetrics, RespiratoryState
@@ -114,12 +120,17 @@ NODE_PARAMS: dict[str, tuple[Any, str]] = {
     "clock_max_rate_hz": (500.0, "at most this many /clock messages per wall-clock second "
                                  "(0 = one per sample)"),
     "start_paused": (False, "start paused (resume with the pause service)"),
+    "breath_sync": (False, "lockstep: after each breath wait for a breath_ack from the "
+                           "controller before integrating on"),
+    "breath_sync_timeout_s": (1.0, "wall seconds to wait for a breath_ack before continuing "
+                                   "without lockstep (until the next ack)"),
 }
 NODE_RANGES: dict[str, tuple[float, float]] = {
     "real_time_factor": (0.0, 1e6),
     "publish_rate_hz": (0.01, 10000.0),
     "chunk_s": (1e-4, 60.0),
     "clock_max_rate_hz": (0.0, 1e6),
+    "breath_sync_timeout_s": (0.001, 3600.0),
 }
 START_ONLY = frozenset({"record_path", "publish_clock", "start_paused"})
 IGNORED_PREFIXES = ("qos_overrides.", "scenario")
@@ -276,6 +287,12 @@ class PatientNode(Node):
         self.chunk_s = float(p("chunk_s").value)
         self.stop_on_failure = bool(p("stop_on_failure").value)
         self.publish_clock = bool(p("publish_clock").value)
+        self.breath_sync = bool(p("breath_sync").value)
+        self.breath_sync_timeout_s = float(p("breath_sync_timeout_s").value)
+        self._acked = -1  # highest breath index acknowledged on breath_ack
+        self._sync_pending: int | None = None  # breath index awaiting its ack
+        self._sync_deadline = 0.0
+        self._sync_lost = False  # timed out: no lockstep until the next ack
         self.clock_max_rate_hz = float(p("clock_max_rate_hz").value)
         self._clock_wall = -math.inf
 
@@ -324,6 +341,12 @@ class PatientNode(Node):
             self.stop_on_failure = values["stop_on_failure"]
         if "clock_max_rate_hz" in values:
             self.clock_max_rate_hz = values["clock_max_rate_hz"]
+        if "breath_sync" in values:
+            self.breath_sync = values["breath_sync"]
+            if not self.breath_sync:
+                self._sync_pending = None
+        if "breath_sync_timeout_s" in values:
+            self.breath_sync_timeout_s = values["breath_sync_timeout_s"]
 
     # ------------------------------------------------------------ interfaces
     def _make_interfaces(self) -> None:
@@ -339,6 +362,10 @@ class PatientNode(Node):
                                for name in _qos.COMMAND_TOPICS}
         for name in _qos.COMMAND_TOPICS:
             self.create_subscription(Float64, name, self._command_cb(name), _qos.COMMAND_QOS)
+        # created after the command subscriptions: an ack and the command sent
+        # before it, taken in one executor pass, are handled command first
+        self.create_subscription(UInt32, "breath_ack", self._on_ack_msg, _qos.ACK_QOS)
+        self._ack_topic = self.resolve_topic_name("breath_ack")
         self.create_service(Trigger, "reset", self._on_reset)
         self.create_service(SetBool, "pause", self._on_pause)
         self._state_msg = RespiratoryState()
@@ -410,6 +437,35 @@ class PatientNode(Node):
                 f"(patient time {self.patient.t_s:.2f} s)")
             self.publish_diagnostics()
 
+    def _on_ack_msg(self, msg: UInt32) -> None:
+        """breath_ack (executor thread): hand over like a command."""
+        index = int(msg.data)
+        self._post(lambda: self._on_ack(index))
+
+    def _on_ack(self, index: int) -> None:
+        """A controller has processed breath ``index`` (simulation thread)."""
+        self._acked = max(self._acked, index)
+        if self._sync_lost:
+            self._sync_lost = False
+            self.get_logger().info("breath_ack received again: lockstep resumed")
+
+    def _sync_wait(self) -> bool:
+        """True while lockstep holds the loop (waiting for a breath_ack)."""
+        pending = self._sync_pending
+        if pending is None:
+            return False
+        if self._acked >= pending or not self.breath_sync:
+            self._sync_pending = None
+            return False
+        if time.monotonic() > self._sync_deadline:
+            self._sync_pending = None
+            self._sync_lost = True
+            self.get_logger().warning(
+                f"no breath_ack for breath {pending} within {self.breath_sync_timeout_s:g} s: "
+                "continuing without lockstep until the next ack")
+            return False
+        return True
+
     def _on_reset(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
         """Service ``reset`` (executor thread)."""
         resp.success, resp.message = self._post_and_wait(self._do_reset)
@@ -429,6 +485,8 @@ class PatientNode(Node):
         self.patient.set_larynx_resistance(self._commands["larynx_resistance"])
         self._halted = None
         self._reanchor = True
+        self._acked = -1
+        self._sync_pending = None
         message = f"patient reset; simulated time continues at {self._offset_s:.3f} s"
         self.get_logger().info(message)
         self.publish_diagnostics()
@@ -532,6 +590,10 @@ class PatientNode(Node):
             msg.header.stamp = stamp(t_end)
             self._emit(self.pub_breath, msg, t_end)
             self.breaths_published += 1
+            if self.breath_sync and not self._sync_lost and self.count_publishers(
+                    self._ack_topic) > 0:  # lockstep only with a controller in the graph
+                self._sync_pending = msg.breath_index
+                self._sync_deadline = time.monotonic() + self.breath_sync_timeout_s
 
     def _status(self) -> tuple[bytes, str]:
         """Current diagnostics level and message."""
@@ -564,6 +626,8 @@ class PatientNode(Node):
             "samples_published": str(self.samples_published),
             "breaths_published": str(self.breaths_published),
             "commands_rejected": str(self.commands_rejected),
+            "breath_sync": ("off" if not self.breath_sync else
+                            "lost (no breath_ack)" if self._sync_lost else "on"),
         }
         status = DiagnosticStatus(level=level, name=f"{self.get_name()}: simulation",
                                   message=message, hardware_id="virtual_preterm_patient",
@@ -642,6 +706,10 @@ class PatientNode(Node):
             if not self.integrating:
                 self._reanchor = True
                 self._wake.wait(IDLE_SLICE_S)
+                continue
+            if self._sync_wait():
+                self._wake.wait(min(IDLE_SLICE_S,
+                                    max(0.0, self._sync_deadline - time.monotonic())))
                 continue
             if self.rtf > 0.0 and self._sleep_until(self._deadline()):
                 continue  # apply the request first, then wait for the rest

@@ -4,11 +4,14 @@ Runs, as ``ros2 run`` would start them (``<prefix>/lib/preterm_lung_sim/<exe>``
 found through the ament index):
 
 * ``patient_node --ros-args --params-file config/high_cw.yaml
-  -p real_time_factor:=0.0 -p stop_on_failure:=true -p record_path:=bags/demo-<ts>``
+  -p real_time_factor:=0.0 -p stop_on_failure:=true -p breath_sync:=true
+  -p record_path:=bags/demo-<ts>``
 * ``cpap_controller_node --ros-args -p trigger_frec:=0.9 -p cpap_cmh2o:=5.0``
 
 i.e. Table 5 simulation 11 (high C_w, CPAP 5 cmH2O once F_rec,EI < 0.9) closed
-over DDS, as fast as possible, until the failure criterion (or
+over DDS, as fast as possible, in lockstep (the patient holds after each breath
+until the controller's ``breath_ack``, so the result does not depend on the
+machine's latency), until the failure criterion (or
 ``--max-sim-hours``).  Everything runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=
 LOCALHOST`` and a ``ROS_DOMAIN_ID`` on which no other patient is seen.  The
 demo prints progress, then a summary (breaths, TTF beside the in-process batch
@@ -242,6 +245,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="stop after this much simulated time if no failure (default 3)")
     ap.add_argument("--bags", default=None, help="recording directory (default <repo>/bags)")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    ap.add_argument("--no-lockstep", action="store_true",
+                    help="patient breath_sync off: the controller's wall-clock latency then "
+                         "delays CPAP by latency x real-time factor")
     return ap.parse_args(argv)
 
 
@@ -261,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     patient_cmd = [str(executable("patient_node")), "--ros-args",
                    "--params-file", str(config_file("high_cw.yaml")),
                    "-p", f"real_time_factor:={args.rtf}", "-p", "stop_on_failure:=true",
+                   "-p", f"breath_sync:={'false' if args.no_lockstep else 'true'}",
                    "-p", f"record_path:={bag}"]
     ctrl_cmd = [str(executable("cpap_controller_node")), "--ros-args",
                 "-p", f"trigger_frec:={args.trigger}", "-p", "cpap_cmh2o:=5.0"]
@@ -312,7 +319,8 @@ def main(argv: list[str] | None = None) -> int:
         n_breaths = p.breaths
     print("\n=== demo summary ===")
     print(f"scenario        high C_w (config/high_cw.yaml), CPAP 5 cmH2O once "
-          f"F_rec,EI < {args.trigger:g} (cpap_controller_node), real_time_factor {args.rtf:g}")
+          f"F_rec,EI < {args.trigger:g} (cpap_controller_node), real_time_factor {args.rtf:g}"
+          f"{'' if args.no_lockstep else ', lockstep (breath_sync)'}")
     print(f"outcome         {outcome}")
     print(f"breaths         {n_breaths}")
     if failed is not None:
