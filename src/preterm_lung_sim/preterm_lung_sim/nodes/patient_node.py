@@ -499,6 +499,8 @@ class PatientNode(Node):
         def apply() -> str:
             self._paused = paused
             self._reanchor = True
+            if not paused:  # a pending breath_ack wait restarts its timeout
+                self._sync_deadline = time.monotonic() + self.breath_sync_timeout_s
             self.publish_diagnostics()
             return (f"{'paused' if paused else 'running'} at sim_time_s={self.sim_time_s:.6f} "
                     f"patient_time_s={self.patient.t_s:.6f} "
