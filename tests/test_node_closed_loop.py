@@ -16,7 +16,7 @@ delays on 2 loaded cores: 0.05-1.0 s at r = 100, 0.3-2 s at r = 0).  Hence:
   Table 5 cell with the built-in trigger
   (``Patient(scenario_params(TABLE5[s], 'constant')).run(...)``, what the
   batch CLI does) -- and in practice is identical;
-* ``test_free_running_loop_matches_core``: no lockstep, r = 100: the TTF must
+* ``test_free_running_loop_matches_core``: no lockstep, r = 0: the TTF must
   equal (0.1%) an in-process run with CPAP applied at the simulated time the
   patient actually applied it (from its log), and is reported beside Table 5.
 """
@@ -135,7 +135,7 @@ def test_lockstep_reproduces_table5(ros_env: dict[str, str], tmp_path: Path,
 def test_free_running_loop_matches_core(ros_env: dict[str, str], tmp_path: Path) -> None:
     name = "s11"
     ref_ttf, _ = reference(name)
-    run = run_loop(ros_env, tmp_path, name, rtf=100.0, lockstep=False)
+    run = run_loop(ros_env, tmp_path, name, rtf=0.0, lockstep=False)
     replay = Patient(node_params(name))
     replay.run_breaths(100_000, stop_on_failure=True, max_time_s=run.applied_s)
     replay.set_airway_opening_pressure(CPAP)
@@ -143,7 +143,7 @@ def test_free_running_loop_matches_core(ros_env: dict[str, str], tmp_path: Path)
     assert replay.failed
     replay_ttf = float(replay.failure_time_s or 0.0)
     delay = run.applied_s - trigger_end(run, name)
-    print(f"{name} free-running r=100: TTF {run.ttf_s:.1f} s; in-process with CPAP at the "
+    print(f"{name} free-running r=0: TTF {run.ttf_s:.1f} s; in-process with CPAP at the "
           f"same {run.applied_s:.2f} s: {replay_ttf:.1f} s; Table 5 cell in-process "
           f"{ref_ttf:.1f} s ({(run.ttf_s / ref_ttf - 1) * 100:+.2f}%, CPAP delay {delay:.2f} s), "
           f"{run.wall_s:.1f} s wall")
