@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -129,7 +130,8 @@ def run_simulation(name: str, rate: str | None, apnea: bool, max_hours: float,
     start = time.perf_counter()
     try:
         if record:
-            breaths = _record(patient, record, key, max_hours, update)
+            breaths = _record(patient, record, _scenario_metadata(key, params), max_hours,
+                              update)
         else:
             breaths = len(patient.run(max_hours, progress=update))
     finally:
@@ -148,15 +150,29 @@ def run_simulation(name: str, rate: str | None, apnea: bool, max_hours: float,
     }
 
 
-def _record(patient: Patient, path: str, scenario: str, max_hours: float,
+def _scenario_metadata(key: str, params: PatientParams) -> dict[str, Any]:
+    """What a recording needs to say which run it is (MCAP metadata)."""
+    row = TABLE5.get(key)
+    return {
+        "scenario": {
+            "name": key,
+            "rate": params.breathing.rate_mode,
+            "apnea": params.breathing.apnea,
+            "description": row.describe() if row else f"scenario file {key}",
+        },
+        "command": shlex.join(["preterm-lung", *sys.argv[1:]]),
+    }
+
+
+def _record(patient: Patient, path: str, metadata: dict[str, Any], max_hours: float,
             progress: Any) -> int:
     try:
         from preterm_lung_sim.recording.batch import record_run
     except ImportError as exc:
         raise _cli_error(f"--record needs the recording extras (mcap): {exc}") from None
-    record_run(patient, path, max_hours=max_hours, metadata={"scenario": scenario},
-               progress=progress)
-    return patient.breath_index
+    result = record_run(patient, path, max_hours=max_hours, metadata=metadata,
+                        progress=progress)
+    return int(result.breaths)
 
 
 def _cli_error(message: str) -> Exception:
@@ -259,7 +275,10 @@ def table5_summary(cells: list[dict[str, Any]], tolerance: float = 0.15) -> str:
         "(docs/model.md, 'Volume-loss rule', with the table of candidates). The chosen "
         "reading under-predicts the time CPAP buys; the gamma reading that follows the "
         "paper's text shortens TTF by 1-2% where the paper has 10% (docs/model.md, "
-        "'Permanent closure').",
+        "'Permanent closure'). Variable-f cells run 5-10% longer than constant f (paper: "
+        "within 2%) because our steady V_T is 4-7.5% above the paper's with Table 3's "
+        "A_mus (Table 4 above), so V_E = 360 ml/min is met at a lower rate, i.e. fewer "
+        "breaths per hour.",
     ]
     return "\n".join(lines)
 
