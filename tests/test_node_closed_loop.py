@@ -160,11 +160,16 @@ def test_lockstep_holds_for_ack_and_times_out(ros_env: dict[str, str], tmp_path:
         try:
             breaths = client.subscribe("breath", BreathMetrics, _qos.BREATH_QOS)
             ack = client.node.create_publisher(UInt32, "breath_ack", _qos.ACK_QOS)
+            diag = client.subscribe("/diagnostics", DiagnosticArray, _qos.DIAGNOSTICS_QOS)
             patient = start_node(pg, "patient_node", [
                 "-p", "real_time_factor:=0.0", "-p", "breath_sync:=true",
-                "-p", "breath_sync_timeout_s:=0.5"], log=log)
+                "-p", "breath_sync_timeout_s:=0.5", "-p", "start_paused:=true"], log=log)
+            client.wait_for(lambda: diag.msgs and diag_values(diag.last).get(
+                "breath_ack_publishers") == "1", START_TIMEOUT,
+                "the patient sees our breath_ack publisher", patient)
+            client.pause(False, patient)
             # acknowledged breaths: the patient goes on, one breath per ack
-            client.wait_for(lambda: len(breaths) >= 1, START_TIMEOUT, "breath 0", patient)
+            client.wait_for(lambda: len(breaths) >= 1, 30, "breath 0", patient)
             for i in range(5):
                 client.wait_for(lambda i=i: len(breaths) >= i + 1, 10, f"breath {i}", patient)
                 n = len(breaths)

@@ -54,6 +54,7 @@ EXPECTED_TOPICS = {
     "/cpap_pressure": "std_msgs/msg/Float64",
     "/larynx_resistance": "std_msgs/msg/Float64",
 }
+COMMAND_TOPICS = ("/cpap_pressure", "/larynx_resistance")
 
 
 class Live:
@@ -121,15 +122,22 @@ def test_topics_types_and_qos(live: Live) -> None:
     live.client.publish_float("larynx_resistance", 20.0)  # makes the command topics visible
     live.client.publish_float("cpap_pressure", 0.0)
 
-    def all_seen() -> bool:
-        types = live.client.topic_types()
-        return all(t in types for t in EXPECTED_TOPICS)
+    node = live.client.node
 
-    live.wait(all_seen, "all patient topics in the graph")
+    def endpoints(topic: str) -> list[Any]:
+        infos = (node.get_subscriptions_info_by_topic(topic) if topic in COMMAND_TOPICS
+                 else node.get_publishers_info_by_topic(topic))
+        return [i for i in infos if i.node_name == "patient"]
+
+    def all_seen() -> bool:  # the patient's own endpoints (the client has some too)
+        services = dict(node.get_service_names_and_types())
+        return all(endpoints(t) for t in EXPECTED_TOPICS) and {"/reset", "/pause"} <= set(
+            services)
+
+    live.wait(all_seen, "all patient endpoints in the graph")
     types = live.client.topic_types()
     for topic, msgtype in EXPECTED_TOPICS.items():
         assert types[topic] == [msgtype], topic
-    node = live.client.node
     for topic in ("/state", "/volume", "/alveolar_pressure"):
         (info,) = [i for i in node.get_publishers_info_by_topic(topic) if i.node_name == "patient"]
         assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
@@ -383,22 +391,25 @@ def test_namespaced_patient_and_larynx_command(ros_env: dict[str, str], tmp_path
             client.publish_float("/bed1/larynx_resistance", 200.0)
             client.publish_float("/bed1/cpap_pressure", 3.0)
 
-            def seen() -> bool:
-                types = client.topic_types()
-                return "/bed1/larynx_resistance" in types and "/bed1/state" in types
-
-            client.wait_for(seen, 30, "namespaced topics", proc)
-            types = client.topic_types()
-            assert "/clock" in types and "/diagnostics" in types
             node = client.node
-            for topic in ("/bed1/state", "/bed1/breath", "/clock", "/diagnostics"):
-                assert [i.node_namespace for i in node.get_publishers_info_by_topic(topic)
-                        if i.node_name == "patient"] == ["/bed1"], topic
+
+            def patient_ns(topic: str) -> list[str]:
+                return [i.node_namespace for i in node.get_publishers_info_by_topic(topic)
+                        if i.node_name == "patient"]
+
+            def seen() -> bool:
+                services = dict(node.get_service_names_and_types())
+                return (all(patient_ns(t) == ["/bed1"] for t in (
+                    "/bed1/state", "/bed1/breath", "/clock", "/diagnostics"))
+                    and {"/bed1/reset", "/bed1/pause"} <= set(services)
+                    and "/bed1" in [i.node_namespace for i in
+                                    node.get_subscriptions_info_by_topic(
+                                        "/bed1/larynx_resistance")])
+
+            client.wait_for(seen, 30, "namespaced endpoints", proc)
             for topic in ("/state", "/breath"):  # (other tests' clients may subscribe here)
                 assert not [i for i in node.get_publishers_info_by_topic(topic)
                             if i.node_namespace == "/bed1"], topic
-            services = dict(client.node.get_service_names_and_types())
-            assert "/bed1/reset" in services and "/bed1/pause" in services
 
             def braked() -> bool:
                 b = breath.last

@@ -630,6 +630,7 @@ class PatientNode(Node):
             "commands_rejected": str(self.commands_rejected),
             "breath_sync": ("off" if not self.breath_sync else
                             "lost (no breath_ack)" if self._sync_lost else "on"),
+            "breath_ack_publishers": str(self.count_publishers(self._ack_topic)),
         }
         status = DiagnosticStatus(level=level, name=f"{self.get_name()}: simulation",
                                   message=message, hardware_id="virtual_preterm_patient",
