@@ -92,6 +92,11 @@ def test_node_and_batch_recordings_agree(process_group: ProcessGroup, tmp_path: 
     assert nb.topics == bb.topics
     assert nb.qos_profiles == bb.qos_profiles
     assert nb.metadata["parameters"] == bb.metadata["parameters"]
+    # Node bags carry the same records as batch bags (Fig 2 curves, result, commands).
+    assert set(bb.metadata) <= set(nb.metadata) | {"scenario"}
+    assert nb.metadata["static_curves"] == bb.metadata["static_curves"]
+    result = nb.metadata["result"]
+    assert float(result["failure_time_s"]) == pytest.approx(ref.failure_time_s, rel=1e-12)
     t_node, s_node = topic_columns(nb, "/state", STATE_FIELDS)
     t_batch, s_batch = topic_columns(bb, "/state", STATE_FIELDS)
     assert len(t_node) == len(t_batch) > 10_000

@@ -211,7 +211,7 @@ def finish_breath(p: np.ndarray, sc: np.ndarray, ls: np.ndarray, acc: np.ndarray
     reset_accumulator(acc)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # releases the GIL: the node's executor thread keeps running
 def advance(t_target: float, y: np.ndarray, p: np.ndarray, sc: np.ndarray,
             ls: np.ndarray, acc: np.ndarray, vt_buf: np.ndarray, stats: np.ndarray,
             sample_period: float, samples: np.ndarray, metrics: np.ndarray,

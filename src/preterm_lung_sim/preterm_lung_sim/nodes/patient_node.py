@@ -426,8 +426,13 @@ class PatientNode(Node):
             self._reject(name, exc)
             return
         changed = value != self._commands[name]
+        old = self._commands[name]
         self._commands[name] = value
         if self.writer is not None:
+            if changed:
+                self._command_history.append({
+                    "time_s": self.sim_time_s, "topic": self.command_topics[name],
+                    "value": value, "old": old, "source": "subscription"})
             self.writer.write_serialized(self.command_topics[name],
                                          round(self.sim_time_s * 1e9),
                                          serialize_message(Float64(data=value)))
@@ -516,12 +521,12 @@ class PatientNode(Node):
         if not path:
             return None
         from preterm_lung_sim.recording.bag_writer import BagWriter
+        from preterm_lung_sim.recording.batch import run_metadata
         from preterm_lung_sim.recording.definitions import TOPIC_TYPES
 
-        writer = BagWriter(path, metadata={"recorder": "patient_node",
-                                           "node_namespace": self.get_namespace(),
-                                           "parameters": {k: str(v) for k, v in
-                                                          to_flat_dict(self.model_params).items()}})
+        writer = BagWriter(path, metadata=run_metadata(
+            self.model_params, "patient_node", {"node_namespace": self.get_namespace()}))
+        self._command_history: list[dict[str, Any]] = []
         for short, msgtype in TOPIC_TYPES.items():
             name = short if short in ("/clock", "/diagnostics") else short.lstrip("/")
             full = self.resolve_topic_name(name)
@@ -739,10 +744,21 @@ class PatientNode(Node):
         self._wake.set()
 
     def close(self) -> None:
-        """Finalise the recording."""
+        """Finalise the recording: command history and result records, then the summary."""
         if self.writer is not None:
             writer, self.writer = self.writer, None
-            writer.close()
+            try:
+                failure = self.patient.failure_time_s
+                writer.add_metadata("command_history", {"commands": self._command_history})
+                writer.add_metadata("result", {
+                    "simulated_s": self.sim_time_s,
+                    "breaths": self.breaths_published,
+                    "failed": self.patient.failed,
+                    "failure_time_s": failure,
+                    "ttf_hours": None if failure is None else failure / 3600.0,
+                })
+            finally:
+                writer.close()
 
 
 def main(args: list[str] | None = None) -> int:
