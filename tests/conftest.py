@@ -24,6 +24,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 from typing import Self
@@ -137,3 +138,37 @@ class ProcessGroup:
 def process_group(ros_env):
     with ProcessGroup(env=ros_env) as pg:
         yield pg
+
+
+class BackgroundNode:
+    """An rclpy node in its own context, spun by a daemon thread (test clients).
+
+    Subclasses create their subscriptions on ``self.node`` and then call
+    :meth:`start`; :meth:`close` stops the thread and shuts the context down.
+    """
+
+    def __init__(self, name: str) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()

@@ -8,12 +8,11 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from conftest import REPO, ProcessGroup
+from conftest import REPO, BackgroundNode, ProcessGroup
 from mcap.writer import Writer as McapWriter
 
 from preterm_lung_sim.model.patient import Patient
@@ -158,21 +157,17 @@ def test_replay_bad_file(ros_env: dict[str, str], tmp_path: Path) -> None:
     assert out.stderr.strip() == f"preterm-lung replay: error: not an MCAP file: {tmp_path}/x.mcap"
 
 
-class _Listener:
+class _Listener(BackgroundNode):
     """In-process subscriber: (send time, simulated ns) of /clock and the breath indices."""
 
     def __init__(self, breath_qos_depth: int = 1000) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rosgraph_msgs.msg import Clock
 
         from preterm_lung_msgs.msg import BreathMetrics
         from preterm_lung_sim.recording.qos import default_qos
         from preterm_lung_sim.recording.ros_types import dict_to_profile, subscription_qos
 
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("replay_listener", context=self.context)
+        super().__init__("replay_listener")
         self.clock: list[tuple[float, int]] = []
         self.breaths: list[int] = []
         clock_qos = subscription_qos("/clock")
@@ -181,27 +176,12 @@ class _Listener:
         self.node.create_subscription(BreathMetrics, "/breath",
                                       lambda m: self.breaths.append(m.breath_index),
                                       dict_to_profile(default_qos("/breath")[0], "/breath"))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
+        self.start()
 
     def _on_clock(self, msg: object, info: dict) -> None:
         # the publisher's send time (independent of this process' scheduling)
         c = msg.clock  # type: ignore[attr-defined]
         self.clock.append((info["source_timestamp"] * 1e-9, c.sec * 1_000_000_000 + c.nanosec))
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
 
 
 @pytest.mark.parametrize("rate,bag", [(1.0, "short"), (10.0, "long")])

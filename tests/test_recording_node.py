@@ -5,14 +5,13 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, WS_INSTALL, ProcessGroup
+from conftest import REPO, WS_INSTALL, BackgroundNode, ProcessGroup
 
 from preterm_lung_sim.model.params import load_params, params_from_mapping
 from preterm_lung_sim.model.patient import Patient
@@ -116,41 +115,22 @@ def _close(actual: np.ndarray, desired: np.ndarray, what: str) -> None:
     np.testing.assert_allclose(actual, desired, rtol=1e-6, atol=1e-6 * scale, err_msg=what)
 
 
-class _ClockWatch:
+class _ClockWatch(BackgroundNode):
     """In-process subscriber remembering the latest /clock (simulated ns)."""
 
     def __init__(self) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rosgraph_msgs.msg import Clock
 
         from preterm_lung_sim.recording.ros_types import subscription_qos
 
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("clock_watch", context=self.context)
+        super().__init__("clock_watch")
         self.latest_ns = 0
         self.node.create_subscription(Clock, "/clock", self._on_clock, subscription_qos("/clock"))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
+        self.start()
 
     def _on_clock(self, msg: object) -> None:
         clock = msg.clock  # type: ignore[attr-defined]
         self.latest_ns = clock.sec * 1_000_000_000 + clock.nanosec
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
 
 
 def test_sigkill_during_recording_then_analyze(process_group: ProcessGroup, tmp_path: Path,

@@ -32,12 +32,12 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParam
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64, UInt32
 
 from preterm_lung_msgs.msg import BreathMetrics
 
 from . import _qos
+from ._startup import init_rclpy
 
 DEFAULTS: dict[str, float] = {"trigger_frec": 0.9, "cpap_cmh2o": 5.0}
 RANGES: dict[str, tuple[float, float]] = {"trigger_frec": (0.0, 1.0), "cpap_cmh2o": (0.0, 30.0)}
@@ -127,11 +127,7 @@ class CpapController(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point ``cpap_controller_node``."""
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: BLE001 - rcl's RCLError: bad --ros-args / params file
-        print(f"[cpap_controller] invalid arguments: {str(exc).splitlines()[0]}", file=sys.stderr,
-              flush=True)
+    if not init_rclpy(args, "cpap_controller"):
         return 2
     node: CpapController | None = None
     stop = threading.Event()

@@ -81,7 +81,6 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64, UInt32
 from std_srvs.srv import SetBool, Trigger
@@ -108,6 +107,7 @@ from preterm_lung_sim.model.patient import (
 )
 
 from . import _qos
+from ._startup import init_rclpy
 
 #: Node parameters: name -> (default, description).
 NODE_PARAMS: dict[str, tuple[Any, str]] = {
@@ -767,11 +767,7 @@ def main(args: list[str] | None = None) -> int:
     # instead of doing it in the simulation loop (with a subscriber on every
     # stream this is ~2x faster at real_time_factor 0).  An explicit setting wins.
     os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "ASYNCHRONOUS")
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: BLE001 - rcl's RCLError: bad --ros-args / params file
-        print(f"[patient] invalid arguments: {str(exc).splitlines()[0]}", file=sys.stderr,
-              flush=True)
+    if not init_rclpy(args, "patient"):
         return 2
     node: PatientNode | None = None
     thread: threading.Thread | None = None
