@@ -9,6 +9,7 @@ value, bad recording) raise :class:`CliError` or a domain error listed in
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from preterm_lung_sim.model.params import ParameterError
@@ -47,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Ctrl-C / SIGINT must finalise recordings even when started from a shell
+    # that ignores SIGINT for background jobs (Python keeps an inherited SIG_IGN).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import queue
+import signal
 import sys
 import threading
 import time
@@ -260,6 +261,7 @@ def main(args: list[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
     argv = remove_ros_args(sys.argv if args is None else args)[1:]
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # even if inherited as ignored
     return replay_cli(argv)
 
 
