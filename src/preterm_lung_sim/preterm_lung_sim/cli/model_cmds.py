@@ -253,7 +253,8 @@ def table5_markdown(cells: list[dict[str, Any]]) -> str:
         row = [n, TABLE5[n].describe()]
         for v in VARIANTS:
             c = by_key[(n, v)]
-            row += [_fmt(c["ttf_hours"]), f"{c['paper_hours']:g}", _fmt(c["ratio"], 2)]
+            ratio = "-" if c["ratio"] is None else f"{c['ratio']:.2f}"
+            row += [_fmt(c["ttf_hours"]), f"{c['paper_hours']:g}", ratio]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -266,7 +267,8 @@ def table5_summary(cells: list[dict[str, Any]], tolerance: float = 0.15) -> str:
     lines = [f"**{len(ok)} of {len(cells)} cells within {tolerance:.0%} of the paper.**"]
     if off:
         lines.append("Outside: " + ", ".join(
-            f"{c['scenario']} {c['variant']} (x{_fmt(c['ratio'], 2)})" for c in off) + ".")
+            f"{c['scenario']} {c['variant']} (x{c['ratio']:.2f})" if c["ratio"] else
+            f"{c['scenario']} {c['variant']} (no failure)" for c in off) + ".")
     lines += [
         "",
         "Why the CPAP rows (s11-s14) and the permanent-closure rows depart: the paper does "
@@ -368,8 +370,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         "",
         "## Table 4: steady state without volume loss",
         "",
-        "Paper values as printed; `p_el` is the static recoil P_el and `p_ldyn` = P_el + P_ve "
-        "(docs/model.md, 'Table 4 rows'). Flows are airway-opening flows.",
+        "Paper values as printed. Table 4's 'P_el' row is compared with `p_ldyn` = P_el + "
+        "P_ve and its 'V_A dot' row with airway-opening flow (docs/model.md, 'Table 4 rows'); "
+        "`p_el` (static recoil) and alveolar flow have no paper row. Tolerance in "
+        "tests/test_model_steady_state.py: 10%, or 0.3 cmH2O / 2 ml/s for range ends.",
         "",
         table4_markdown(),
         "",
