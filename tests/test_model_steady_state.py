@@ -52,3 +52,11 @@ def test_braking_raises_alveolar_pressure_and_lung_pressure(results: dict) -> No
         assert braking["p_a_max"] > 3.0 * plain["p_a_max"]
         assert braking["p_ldyn_min"] > plain["p_ldyn_min"]
         assert braking["r_rs_max"] > 5.0 * plain["r_rs_max"]
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_alveolar_tidal_volume_matches_table4_within_2_percent(results: dict,
+                                                               preset: str) -> None:
+    """Evidence for V_T = V_A(EI) - V_A(EE) (docs/model.md, 'Tidal volume')."""
+    assert results[preset]["tidal_volume_ml"] == pytest.approx(
+        TABLE4[preset]["tidal_volume_ml"], rel=0.02)

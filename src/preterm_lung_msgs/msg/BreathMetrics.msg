@@ -6,7 +6,7 @@ float64 start_time_s                   # simulated time at the start of the brea
 float64 duration_s                     # breath period T
 float64 rate_br_min                    # respiratory rate 60/T
 bool apnea                             # true if this cycle was an apneic pause (no muscle effort)
-float64 tidal_volume_ml                # V_T = EILV - EELV (total lung volume)
+float64 tidal_volume_ml                # V_T = V_A(EI) - V_A(EE), alveolar (docs/model.md)
 float64 eelv_ml                        # end-expiratory lung volume
 float64 eilv_ml                        # end-inspiratory lung volume
 float64 pip_cmh2o                      # peak inspiratory distending pressure (P_el at EI)

@@ -277,10 +277,7 @@ def table5_summary(cells: list[dict[str, Any]], tolerance: float = 0.15) -> str:
         "(docs/model.md, 'Volume-loss rule', with the table of candidates). The chosen "
         "reading under-predicts the time CPAP buys; the gamma reading that follows the "
         "paper's text shortens TTF by 1-2% where the paper has 10% (docs/model.md, "
-        "'Permanent closure'). Variable-f cells run 5-10% longer than constant f (paper: "
-        "within 2%) because our steady V_T is 4-7.5% above the paper's with Table 3's "
-        "A_mus (Table 4 above), so V_E = 360 ml/min is met at a lower rate, i.e. fewer "
-        "breaths per hour.",
+        "'Permanent closure').",
     ]
     return "\n".join(lines)
 

@@ -113,7 +113,10 @@ def breath_metrics(p: np.ndarray, ls: np.ndarray, acc: np.ndarray, period: float
     out[M_DURATION] = period
     out[M_RATE] = 60.0 / period
     out[M_APNEA] = ls[LS_IN_APNEA]
-    out[M_VT] = v_ei - v_ee
+    # Tidal volume of the alveolar compartment (numerator of the C_L formula);
+    # docs/model.md "Tidal volume": matches Table 4's V_T within 2%, V(EI) - V(EE)
+    # including the collapsible airway is 4-7.5% larger.
+    out[M_VT] = va_ei - va_ee
     out[M_EELV] = v_ee
     out[M_EILV] = v_ei
     out[M_PIP] = y_ei[2]
@@ -123,7 +126,7 @@ def breath_metrics(p: np.ndarray, ls: np.ndarray, acc: np.ndarray, period: float
     out[M_CRS] = 1.0 / (1.0 / c_l + 1.0 / c_w)
     out[M_RMIN] = acc[ACC_R_MIN]
     out[M_RMAX] = acc[ACC_R_MAX]
-    out[M_VE] = (v_ei - v_ee) * 60.0 / period
+    out[M_VE] = out[M_VT] * 60.0 / period
     out[M_CF] = p[CF]
     out[M_DF] = p[DF]
     out[M_GAMMA] = p[GAMMA]

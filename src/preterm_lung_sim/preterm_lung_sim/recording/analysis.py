@@ -296,7 +296,7 @@ class _StateBreaths:
             {
                 "breath_index": cur["breath_index"],
                 "t_end_s": cur["t_end_s"],
-                "tidal_volume_ml": cur["vmax"] - cur["vmin"],
+                "tidal_volume_ml": cur["va_ei"] - cur["va_ee"],  # alveolar, as the model
                 "eelv_ml": cur["vmin"],
                 "eilv_ml": cur["vmax"],
                 "f_rec_ei": cur["f_rec_ei"],
