@@ -349,10 +349,12 @@ def test_sigint_finalises_recording(ros_env: dict[str, str], tmp_path: Path) -> 
     bag_dir = tmp_path / "rec"
     log = tmp_path / "patient.log"
     with ProcessGroup(env=ros_env) as pg:
+        # Own namespace: the module's `live` client still holds latched commands
+        # (transient local) on the default-namespace command topics.
         proc = start_node(pg, "patient_node", [
-            "--params-file", str(HIGH_CW), "-p", "real_time_factor:=20.0",
+            "-r", "__ns:=/rec", "--params-file", str(HIGH_CW), "-p", "real_time_factor:=20.0",
             "-p", f"record_path:={bag_dir}"], log=log)
-        client = RosClient("record_test_client")
+        client = RosClient("record_test_client", namespace="/rec")
         try:
             breath = client.subscribe("breath", BreathMetrics, _qos.BREATH_QOS)
             client.wait_for(lambda: len(breath) >= 3, START_TIMEOUT, "three breaths", proc)
@@ -368,11 +370,12 @@ def test_sigint_finalises_recording(ros_env: dict[str, str], tmp_path: Path) -> 
     bag = open_bag(bag_dir)
     assert not bag.truncated
     topics = bag.topics
-    for topic in ("/state", "/breath", "/volume", "/clock", "/diagnostics", "/cpap_pressure"):
+    for topic in ("/rec/state", "/rec/breath", "/rec/volume", "/clock", "/diagnostics",
+                  "/rec/cpap_pressure"):
         assert topic in topics, topics
-    cpap = [(t, m.data) for _, t, m in bag.messages(["/cpap_pressure"])]
-    assert cpap and cpap[-1][1] == 4.0
-    states = [m for _, _, m in bag.messages(["/state"])]
+    cpap = [(t, m.data) for _, t, m in bag.messages(["/rec/cpap_pressure"])]
+    assert cpap and [v for _, v in cpap] == [4.0]
+    states = [m for _, _, m in bag.messages(["/rec/state"])]
     assert len(states) > 300
     assert any(m.p_ao_cmh2o == 4.0 for m in states) and states[0].p_ao_cmh2o == 0.0
 
