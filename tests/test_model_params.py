@@ -99,3 +99,19 @@ def test_v0_choice_printed_35ml_would_move_frc() -> None:
     derived = resting_point(PatientParams()).frc_ml
     printed = resting_point(PatientParams().replace(chest_wall={"v0_ml": 35.0})).frc_ml
     assert abs(derived - 24.9) < abs(printed - 24.9)
+
+
+@pytest.mark.parametrize(("setter", "value"), [
+    ("set_airway_opening_pressure", -1.0), ("set_airway_opening_pressure", float("nan")),
+    ("set_airway_opening_pressure", 31.0), ("set_larynx_resistance", 0.5),
+    ("set_larynx_resistance", float("inf")),
+])
+def test_commands_outside_accepted_range_are_rejected(setter: str, value: float) -> None:
+    """The core's command check (the node uses the same one); the state is untouched."""
+    from preterm_lung_sim.model.patient import Patient
+
+    patient = Patient(preset_params("high_cw"))
+    before = patient.p.copy()
+    with pytest.raises(ParameterError, match="outside the accepted range"):
+        getattr(patient, setter)(value)
+    assert (patient.p == before).all()

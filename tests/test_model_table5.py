@@ -12,14 +12,12 @@ from functools import cache
 
 import pytest
 
-from preterm_lung_sim.model.patient import Patient
-from preterm_lung_sim.model.scenarios import TABLE5, VARIANTS, scenario_params
+from preterm_lung_sim.model.scenarios import TABLE5, VARIANTS, run_to_failure
 
 
 @cache
 def ttf_hours(name: str, variant: str = "constant") -> float:
-    patient = Patient(scenario_params(TABLE5[name], variant))
-    patient.run(max_hours=4.0 * TABLE5[name].paper_ttf_hours[VARIANTS.index(variant)])
+    patient = run_to_failure(name, variant, max_hours=4.0 * paper(name, variant))
     assert patient.failed, f"{name} {variant} did not fail"
     return patient.failure_time_s / 3600.0
 

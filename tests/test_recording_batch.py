@@ -117,12 +117,21 @@ def test_topics_counts_and_metadata(short_run: dict) -> None:
 
 
 def test_offered_qos_as_the_node(short_run: dict) -> None:
+    """The bag's offered QoS is what the node's rclpy publishers offer."""
     pytest.importorskip("rclpy")
     from preterm_lung_sim.nodes import _qos
+    from preterm_lung_sim.recording.ros_types import profile_to_dict
 
+    node_profiles = {"/breath": _qos.BREATH_QOS, "/clock": _qos.CLOCK_QOS,
+                     "/diagnostics": _qos.DIAGNOSTICS_QOS}
+    node_profiles |= {f"/{t}": _qos.COMMAND_QOS for t in _qos.COMMAND_TOPICS}
+    node_profiles |= {f"/{t}": _qos.STREAM_QOS for t in _qos.STREAM_TOPICS}
     qos = open_bag(short_run["dir"]).qos_profiles
-    for topic in TOPIC_TYPES:
-        assert qos[topic] == _qos.rosbag_profile(topic), topic
+    assert set(qos) == set(TOPIC_TYPES) == set(node_profiles)
+    keys = ("history", "depth", "reliability", "durability")
+    for topic, profile in node_profiles.items():
+        offered = profile_to_dict(profile)
+        assert [qos[topic][0][k] for k in keys] == [offered[k] for k in keys], topic
 
 
 def test_independent_mcap_reader(short_run: dict) -> None:

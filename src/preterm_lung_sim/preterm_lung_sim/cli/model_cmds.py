@@ -19,10 +19,13 @@ from preterm_lung_sim.model.scenarios import (
     TABLE5,
     VARIANTS,
     resolve,
+    run_to_failure,
     scenario_from_file,
     scenario_params,
 )
 from preterm_lung_sim.model.steady_state import KEYS, steady_state
+
+from .main import CliError
 
 #: Hours after which a Table 5 cell is reported as "no failure" (paper max: 24.7 h).
 TABLE5_MAX_HOURS = 60.0
@@ -37,7 +40,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="run one scenario to failure (Table 5 row or YAML)")
     p.add_argument("scenario", help="s1..s14 (Table 5 rows) or a scenario YAML")
     p.add_argument("--rate", choices=("constant", "variable"), default=None,
-                   help="breathing rate (default: constant for s1..s14, the file's for YAML)")
+                   help="breathing rate (default: constant for s1..s14, variable with "
+                   "--apnea as in Table 5; the file's for YAML)")
     p.add_argument("--apnea", action="store_true", help="one 20 s apnea at 2 min")
     p.add_argument("--max-hours", type=float, default=TABLE5_MAX_HOURS,
                    help=f"stop after this many simulated hours (default {TABLE5_MAX_HOURS:g})")
@@ -102,14 +106,9 @@ def cmd_steady_state(args: argparse.Namespace) -> int:
 def simulation_params(name: str, rate: str | None, apnea: bool) -> tuple[str, PatientParams]:
     """Parameters of ``simulate``'s SCENARIO with the rate/apnea options applied."""
     key, row = resolve(name)
-    if row is not None:
-        variant = "variable_apnea" if apnea else (rate or "constant")
-        if apnea and rate == "constant":
-            params = scenario_params(row, "constant").replace(breathing={"apnea": True})
-        else:
-            params = scenario_params(row, variant)
-        return key, params
-    params = scenario_from_file(key)
+    params = scenario_params(row) if row is not None else scenario_from_file(key)
+    if row is not None and apnea and rate is None:
+        rate = "variable"  # Table 5's apnea column is "variable f including a 20 s apnea"
     changes: dict[str, Any] = {}
     if rate is not None:
         changes["rate_mode"] = rate
@@ -122,7 +121,7 @@ def run_simulation(name: str, rate: str | None, apnea: bool, max_hours: float,
                    record: str | None = None, progress: bool = False) -> dict[str, Any]:
     """One simulation to failure; the ``simulate --json`` object."""
     if not (max_hours > 0 and math.isfinite(max_hours)):
-        raise _cli_error(f"--max-hours = {max_hours!r} must be a positive number of hours")
+        raise CliError(f"--max-hours = {max_hours!r} must be a positive number of hours")
     key, params = simulation_params(name, rate, apnea)
     patient = Patient(params)
     bar = _progress_bar(max_hours * 3600.0, f"simulate {key}") if progress else None
@@ -169,16 +168,10 @@ def _record(patient: Patient, path: str, metadata: dict[str, Any], max_hours: fl
     try:
         from preterm_lung_sim.recording.batch import record_run
     except ImportError as exc:
-        raise _cli_error(f"--record needs the recording extras (mcap): {exc}") from None
+        raise CliError(f"--record needs the recording extras (mcap): {exc}") from None
     result = record_run(patient, path, max_hours=max_hours, metadata=metadata,
                         progress=progress)
     return int(result.breaths)
-
-
-def _cli_error(message: str) -> Exception:
-    from .main import CliError
-
-    return CliError(message)
 
 
 def _progress_bar(total: float, desc: str) -> Any:
@@ -205,9 +198,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 # -------------------------------------------------------------------- table5
 def table5_cell(name: str, variant: str, max_hours: float = TABLE5_MAX_HOURS) -> dict[str, Any]:
     """TTF of one Table 5 cell beside the paper's value."""
-    patient = Patient(scenario_params(TABLE5[name], variant))
     start = time.perf_counter()
-    patient.run(max_hours)
+    patient = run_to_failure(name, variant, max_hours=max_hours)
     ttf = patient.failure_time_s / 3600.0 if patient.failed else None
     paper = TABLE5[name].paper_ttf_hours[VARIANTS.index(variant)]
     return {"scenario": name, "variant": variant, "ttf_hours": ttf, "paper_hours": paper,
@@ -221,11 +213,11 @@ def run_table5(jobs: int = 2, scenarios: list[str] | None = None,
     from tqdm import tqdm
 
     if jobs < 1:
-        raise _cli_error(f"--jobs = {jobs} must be at least 1")
+        raise CliError(f"--jobs = {jobs} must be at least 1")
     names = [resolve(s)[0] for s in scenarios] if scenarios else list(TABLE5)
     for name in names:
         if name not in TABLE5:
-            raise _cli_error(f"'{name}' is not a Table 5 row (s1..s14)")
+            raise CliError(f"'{name}' is not a Table 5 row (s1..s14)")
     # Longest cells (braking) first so both workers stay busy to the end.
     cells = sorted(((n, v) for n in names for v in VARIANTS),
                    key=lambda c: -TABLE5[c[0]].paper_ttf_hours[0])

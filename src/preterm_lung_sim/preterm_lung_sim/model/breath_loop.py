@@ -51,7 +51,7 @@ from .integrator import (
     integrate,
     reset_accumulator,
 )
-from .volume_loss import shifted_recruitment
+from .volume_loss import driving_pressure, shifted_recruitment
 
 #: Tolerance of time comparisons (s): far above double spacing at any run length.
 TIME_EPS_S = 1e-9
@@ -185,12 +185,8 @@ def finish_breath(p: np.ndarray, sc: np.ndarray, ls: np.ndarray, acc: np.ndarray
         ls[LS_CPAP_ON] = 1.0
         p[PAO] = sc[SC_CPAP_P]
     if sc[SC_LOSS_ON] != 0.0 and not apnea:
-        f_drive = f_rec_ei
-        if sc[SC_LOSS_DRIVE] == 1.0:
-            f_drive = recruited_fraction(acc[ACC_Y_MIN + 2], p[ALPHA], p[GAMMA], p[CF], p[DF])
-        elif sc[SC_LOSS_DRIVE] == 2.0:
-            p_mid = 0.5 * (acc[ACC_Y_MIN + 2] + acc[ACC_Y_MAX + 2])
-            f_drive = recruited_fraction(p_mid, p[ALPHA], p[GAMMA], p[CF], p[DF])
+        p_drive = driving_pressure(int(sc[SC_LOSS_DRIVE]), acc[ACC_Y_MAX + 2], acc[ACC_Y_MIN + 2])
+        f_drive = recruited_fraction(p_drive, p[ALPHA], p[GAMMA], p[CF], p[DF])
         c_f, d_f, gamma = shifted_recruitment(
             p[CF], p[DF], p[GAMMA], f_drive, f_rec_ei, ls[LS_PREV_FREC], out[M_PIP],
             int(sc[SC_LOSS_RULE]), sc[SC_BROWN_RATIO], sc[SC_GAIN], sc[SC_PERMANENT],

@@ -17,11 +17,11 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-from .patient import Patient
-from .scenarios import TABLE5, scenario_params
+from . import volume_loss
+from .scenarios import TABLE5, run_to_failure
 
-RULES = ("brown_ratio", "brown_pip", "brown_cf")
-DRIVES = ("ei", "mid", "ee")
+RULES = tuple(volume_loss.RULES)
+DRIVES = tuple(volume_loss.DRIVES)
 FIT_SCENARIO = "s3"
 CHECK_SCENARIOS = ("s1", "s5", "s7", "s11", "s13")
 
@@ -30,8 +30,7 @@ def time_to_failure_hours(scenario: str, variant: str = "constant",
                           overrides: dict[str, Any] | None = None,
                           max_hours: float = 60.0) -> float | None:
     """TTF of one Table 5 cell (None if no failure within ``max_hours``)."""
-    patient = Patient(scenario_params(TABLE5[scenario], variant, overrides))
-    patient.run(max_hours)
+    patient = run_to_failure(scenario, variant, overrides, max_hours)
     return patient.failure_time_s / 3600.0 if patient.failed else None
 
 

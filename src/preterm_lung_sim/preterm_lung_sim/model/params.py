@@ -26,6 +26,8 @@ from typing import Any
 
 import yaml
 
+from .volume_loss import CLOSURE_BASES, DRIVES, RULES
+
 
 class ParameterError(ValueError):
     """A parameter is unknown, malformed or outside its allowed range."""
@@ -327,9 +329,9 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
 }
 CHOICES: dict[str, tuple[str, ...]] = {
     "breathing.rate_mode": ("constant", "variable"),
-    "volume_loss.rule": ("brown_ratio", "brown_pip", "brown_cf"),
-    "volume_loss.drive": ("ei", "ee", "mid"),
-    "volume_loss.closed_fraction": ("newly_closed", "all_closed"),
+    "volume_loss.rule": tuple(RULES),
+    "volume_loss.drive": tuple(DRIVES),
+    "volume_loss.closed_fraction": tuple(CLOSURE_BASES),
 }
 
 

@@ -19,14 +19,27 @@ from . import equations as eq
 from . import integrator as ig
 from .params import ParameterError, PatientParams
 from .static_curves import resting_point
-from .volume_loss import CLOSURE_BASES, RULES
+from .volume_loss import CLOSURE_BASES, DRIVES, RULES
 
 #: Column names of a sample row: time, breath index, then the outputs.
 SAMPLE_COLUMNS = ("t_s", "breath_index", *eq.OUTPUT_NAMES)
 
-#: Accepted command ranges (physiological; documented in docs/model.md).
-P_AO_RANGE_CMH2O = (-5.0, 30.0)
-LARYNX_RANGE_CMH2O_S_L = (1.0, 5000.0)
+#: Accepted command ranges (physiological): name -> (low, high, unit). CPAP is a
+#: non-negative airway-opening pressure; the larynx command is the expiratory R_u,m.
+COMMAND_RANGES: dict[str, tuple[float, float, str]] = {
+    "cpap_pressure": (0.0, 30.0, "cmH2O"),
+    "larynx_resistance": (1.0, 5000.0, "cmH2O s/L"),
+}
+
+
+def check_command(name: str, value: float) -> float:
+    """Validate a command value; raise ParameterError naming it and the accepted range."""
+    lo, hi, unit = COMMAND_RANGES[name]
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and lo <= value <= hi):
+        raise ParameterError(f"{name} = {value!r} {unit} is outside the accepted range "
+                             f"[{lo:g}, {hi:g}]")
+    return float(value)
 
 
 class SolverError(RuntimeError):
@@ -55,7 +68,7 @@ def scenario_vector(p: PatientParams) -> np.ndarray:
     sc[bl.SC_CPAP_P] = iv.cpap_pressure_cmh2o
     sc[bl.SC_LOSS_ON] = 1.0 if vl.enabled else 0.0
     sc[bl.SC_LOSS_RULE] = RULES[vl.rule]
-    sc[bl.SC_LOSS_DRIVE] = {"ei": 0.0, "ee": 1.0, "mid": 2.0}[vl.drive]
+    sc[bl.SC_LOSS_DRIVE] = DRIVES[vl.drive]
     sc[bl.SC_BROWN_RATIO] = vl.brown_volume_ratio
     sc[bl.SC_GAIN] = vl.gain
     sc[bl.SC_PERMANENT] = vl.permanent_closure_fraction
@@ -128,25 +141,11 @@ class Patient:
     # --------------------------------------------------------------- commands
     def set_airway_opening_pressure(self, p_ao_cmh2o: float) -> None:
         """CPAP: airway-opening pressure P_ao (cmH2O), from the next instant on."""
-        lo, hi = P_AO_RANGE_CMH2O
-        if not (isinstance(p_ao_cmh2o, (int, float)) and math.isfinite(p_ao_cmh2o)
-                and lo <= p_ao_cmh2o <= hi):
-            raise ParameterError(
-                f"cpap_pressure = {p_ao_cmh2o!r} cmH2O is outside the allowed range "
-                f"[{lo:g}, {hi:g}]"
-            )
-        self.p[eq.PAO] = float(p_ao_cmh2o)
+        self.p[eq.PAO] = check_command("cpap_pressure", p_ao_cmh2o)
 
     def set_larynx_resistance(self, r_u_m_cmh2o_s_l: float) -> None:
         """Expiratory laminar upper-airway resistance R_u,m (cmH2O s/L); 200 = braking."""
-        lo, hi = LARYNX_RANGE_CMH2O_S_L
-        if not (isinstance(r_u_m_cmh2o_s_l, (int, float)) and math.isfinite(r_u_m_cmh2o_s_l)
-                and lo <= r_u_m_cmh2o_s_l <= hi):
-            raise ParameterError(
-                f"larynx_resistance = {r_u_m_cmh2o_s_l!r} cmH2O s/L is outside the allowed "
-                f"range [{lo:g}, {hi:g}]"
-            )
-        eq.set_larynx(self.p, float(r_u_m_cmh2o_s_l))
+        eq.set_larynx(self.p, check_command("larynx_resistance", r_u_m_cmh2o_s_l))
 
     # ------------------------------------------------------------ integration
     def advance(self, duration_s: float, sample_period_s: float = 0.0,

@@ -20,6 +20,7 @@ from .params import (
     read_yaml,
     ros_parameters,
 )
+from .patient import Patient
 
 VARIANTS = ("constant", "variable", "variable_apnea")
 
@@ -145,3 +146,11 @@ def resolve(name: str) -> tuple[str, Scenario | None]:
     raise ParameterError(
         f"unknown scenario '{name}': use s1..s14 (Table 5) or the path of a scenario YAML"
     )
+
+
+def run_to_failure(name: str, variant: str = "constant",
+                   overrides: dict[str, Any] | None = None, max_hours: float = 60.0) -> Patient:
+    """Run one Table 5 cell until failure or ``max_hours``; return the patient."""
+    patient = Patient(scenario_params(TABLE5[name], variant, overrides))
+    patient.run(max_hours)
+    return patient

@@ -38,6 +38,22 @@ def brown_proportion(open_fraction: float, volume_ratio: float) -> float:
     return (lam_open - 1.0) / (lam - 1.0)
 
 
+DRIVE_EI = 0
+DRIVE_EE = 1
+DRIVE_MID = 2
+DRIVES = {"ei": DRIVE_EI, "ee": DRIVE_EE, "mid": DRIVE_MID}
+
+
+@njit(cache=True)
+def driving_pressure(drive: int, p_el_ei: float, p_el_ee: float) -> float:
+    """P_el at which the open fraction entering Brown's proportion is read."""
+    if drive == DRIVE_EE:
+        return p_el_ee
+    if drive == DRIVE_MID:
+        return 0.5 * (p_el_ei + p_el_ee)
+    return p_el_ei
+
+
 CLOSURE_NEWLY_CLOSED = 0
 CLOSURE_ALL_CLOSED = 1
 CLOSURE_BASES = {"newly_closed": CLOSURE_NEWLY_CLOSED, "all_closed": CLOSURE_ALL_CLOSED}

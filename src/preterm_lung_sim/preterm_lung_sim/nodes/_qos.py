@@ -20,18 +20,17 @@ commands               reliable     transient_local  keep_last 1   "latched": a 
 (controller -> patient)                                            (``breath_sync``)
 =====================  ===========  ===============  ============  ==========================
 
-``rosbag_profile(name)`` gives the same profiles in the rosbag2 YAML form used by
-the recording library (offered QoS stored in the bag).
+``preterm_lung_sim.recording.qos.default_qos(topic)`` gives the same profiles in
+the rosbag2 YAML form (offered QoS stored in a bag); a test checks they agree.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-STREAM_DEPTH = 100
-BREATH_DEPTH = 1000
+# The rosbag2 YAML form of these profiles (``recording.qos.default_qos``) lives
+# in the recording library, which needs no rclpy; the depths are defined there.
+from preterm_lung_sim.recording.qos import BREATH_DEPTH, STREAM_DEPTH
 
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
@@ -60,24 +59,3 @@ DIAGNOSTICS_QOS = QoSProfile(
 
 STREAM_TOPICS = ("alveolar_pressure", "pleural_pressure", "flow", "volume", "state")
 COMMAND_TOPICS = ("cpap_pressure", "larynx_resistance")
-
-
-def _yaml(reliability: str, durability: str, depth: int) -> dict[str, Any]:
-    """One profile in the rosbag2 metadata form."""
-    from preterm_lung_sim.recording.qos import qos_dict
-
-    return qos_dict(reliability, durability, depth)
-
-
-def rosbag_profile(topic: str) -> list[dict[str, Any]]:
-    """Offered QoS of the patient's publisher of ``topic`` (rosbag2 YAML list)."""
-    name = topic.rsplit("/", 1)[-1]
-    if name == "breath":
-        return [_yaml("reliable", "transient_local", BREATH_DEPTH)]
-    if name == "clock":
-        return [_yaml("best_effort", "volatile", 1)]
-    if name == "diagnostics":
-        return [_yaml("reliable", "volatile", 10)]
-    if name in COMMAND_TOPICS:
-        return [_yaml("reliable", "transient_local", 1)]
-    return [_yaml("reliable", "volatile", STREAM_DEPTH)]

@@ -99,11 +99,10 @@ from preterm_lung_sim.model.params import (
     to_flat_dict,
 )
 from preterm_lung_sim.model.patient import (
-    LARYNX_RANGE_CMH2O_S_L,
-    P_AO_RANGE_CMH2O,
     SAMPLE_COLUMNS,
     Patient,
     SolverError,
+    check_command,
 )
 
 from . import _qos
@@ -137,11 +136,6 @@ IGNORED_PREFIXES = ("qos_overrides.", "scenario")
 
 #: Accepted command ranges.  CPAP is a positive airway pressure: the node
 #: rejects negative values although the core would integrate down to -5 cmH2O.
-COMMAND_RANGES: dict[str, tuple[float, float, str]] = {
-    "cpap_pressure": (0.0, P_AO_RANGE_CMH2O[1], "cmH2O"),
-    "larynx_resistance": (LARYNX_RANGE_CMH2O_S_L[0], LARYNX_RANGE_CMH2O_S_L[1], "cmH2O s/L"),
-}
-
 STREAM_COLUMNS = {
     "alveolar_pressure": SAMPLE_COLUMNS.index("p_a_cmh2o"),
     "pleural_pressure": SAMPLE_COLUMNS.index("p_pl_cmh2o"),
@@ -211,15 +205,6 @@ def check_node_value(name: str, value: Any) -> Any:
         raise ParameterError(f"parameter '{name}' = {value!r} is outside the allowed range "
                              f"[{lo:g}, {hi:g}]")
     return float(value)
-
-
-def check_command(name: str, value: float) -> float:
-    """Validate a command value (raises ParameterError with the reason)."""
-    lo, hi, unit = COMMAND_RANGES[name]
-    if not (math.isfinite(value) and lo <= value <= hi):
-        raise ParameterError(f"{name} = {value!r} {unit} is outside the accepted range "
-                             f"[{lo:g}, {hi:g}]")
-    return value
 
 
 def is_ignored(name: str) -> bool:
@@ -523,6 +508,7 @@ class PatientNode(Node):
         from preterm_lung_sim.recording.bag_writer import BagWriter
         from preterm_lung_sim.recording.batch import run_metadata
         from preterm_lung_sim.recording.definitions import TOPIC_TYPES
+        from preterm_lung_sim.recording.qos import default_qos
 
         writer = BagWriter(path, metadata=run_metadata(
             self.model_params, "patient_node", {"node_namespace": self.get_namespace()}))
@@ -530,7 +516,7 @@ class PatientNode(Node):
         for short, msgtype in TOPIC_TYPES.items():
             name = short if short in ("/clock", "/diagnostics") else short.lstrip("/")
             full = self.resolve_topic_name(name)
-            writer.add_topic(full, msgtype, _qos.rosbag_profile(full))
+            writer.add_topic(full, msgtype, default_qos(full))
         self.get_logger().info(f"recording to {path}")
         return writer
 

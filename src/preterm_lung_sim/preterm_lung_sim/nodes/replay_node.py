@@ -9,9 +9,7 @@ was not recorded.
 
 from __future__ import annotations
 
-import argparse
 import queue
-import signal
 import sys
 import threading
 import time
@@ -225,44 +223,14 @@ def replay(
     return total
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Argument parser of ``preterm-lung replay``."""
-    parser = argparse.ArgumentParser(
-        prog="preterm-lung replay", description="Replay a recorded bag."
-    )
-    parser.add_argument("bag", help="bag directory or .mcap file")
-    parser.add_argument(
-        "--rate", type=float, default=1.0, help="playback rate factor (default 1.0)"
-    )
-    parser.add_argument("--loop", action="store_true", help="replay until interrupted")
-    parser.add_argument("--topics", nargs="+", default=None, help="only these topics")
-    parser.add_argument(
-        "--delay", type=float, default=0.5, help="wall seconds before the first message"
-    )
-    return parser
-
-
-def replay_cli(argv: Sequence[str] | None = None) -> int:
-    """``preterm-lung replay BAG [--rate X] [--loop] [--topics ...]``; returns an exit code."""
-    args = build_parser().parse_args(argv)
-    try:
-        count = replay(
-            args.bag, rate=args.rate, loop=args.loop, topics=args.topics, delay_s=args.delay
-        )
-    except (BagError, ValueError) as exc:
-        print(f"replay: {exc}", file=sys.stderr)
-        return 2
-    print(f"replayed {count} messages from {args.bag}")
-    return 0
-
-
 def main(args: list[str] | None = None) -> int:
     """ROS entry point (``ros2 run preterm_lung_sim replay_node BAG ...``)."""
     from rclpy.utilities import remove_ros_args
 
+    from preterm_lung_sim.cli.main import main as cli_main
+
     argv = remove_ros_args(sys.argv if args is None else args)[1:]
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # even if inherited as ignored
-    return replay_cli(argv)
+    return cli_main(["replay", *argv])  # one parser and one set of checks for both
 
 
 if __name__ == "__main__":

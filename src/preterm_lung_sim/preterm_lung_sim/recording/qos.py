@@ -48,7 +48,7 @@ def default_qos(topic: str) -> list[dict[str, Any]]:
     """Offered QoS profile list of the patient's publisher of ``topic``.
 
     Matched on the last name component, so ``/ns/state`` gets the ``state``
-    profile; equal to ``nodes._qos.rosbag_profile`` (checked by a test).
+    profile; the node's rclpy profiles (``nodes/_qos.py``) agree (checked by a test).
     """
     name = "/" + topic.rstrip("/").rsplit("/", 1)[-1]
     if name in COMMAND_TOPICS:
