@@ -69,8 +69,11 @@ N_SC = 23
 (
     LS_T0, LS_TAU, LS_BREATH, LS_IN_APNEA, LS_APNEA_DONE, LS_CPAP_ON, LS_FAILED,
     LS_FAIL_TIME, LS_VT_COUNT, LS_VT_HEAD, LS_NEXT_SAMPLE, LS_STATUS, LS_PREV_FREC,
-) = range(13)
-N_LS = 13
+    LS_APNEA_REQUEST,
+) = range(14)
+N_LS = 14
+# LS_APNEA_REQUEST: duration (s) of an apnea requested mid-run (Patient.start_apnea),
+# started at the next breath boundary; 0 = none pending.
 
 # ---- per-breath metrics (order = BreathMetrics.msg fields after the header) ----
 METRIC_NAMES = (
@@ -201,7 +204,12 @@ def finish_breath(p: np.ndarray, sc: np.ndarray, ls: np.ndarray, acc: np.ndarray
     ls[LS_BREATH] += 1.0
     ls[LS_IN_APNEA] = 0.0
     p[AMUS] = sc[SC_AMUS]
-    if sc[SC_APNEA] != 0.0 and ls[LS_APNEA_DONE] == 0.0 and t_end >= sc[SC_APNEA_START] - 1e-9:
+    if ls[LS_APNEA_REQUEST] > 0.0:  # requested mid-run; the scheduled one waits a breath
+        ls[LS_IN_APNEA] = 1.0
+        p[AMUS] = 0.0
+        new_period = ls[LS_APNEA_REQUEST]
+        ls[LS_APNEA_REQUEST] = 0.0
+    elif sc[SC_APNEA] != 0.0 and ls[LS_APNEA_DONE] == 0.0 and t_end >= sc[SC_APNEA_START] - 1e-9:
         ls[LS_IN_APNEA] = 1.0
         ls[LS_APNEA_DONE] = 1.0
         p[AMUS] = 0.0

@@ -9,15 +9,24 @@ can change between any two calls, i.e. at any instant mid-breath.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from . import breath_loop as bl
 from . import equations as eq
 from . import integrator as ig
-from .params import ParameterError, PatientParams
+from . import units
+from .params import (
+    NODE_PARAMETER_NAMES,
+    ParameterError,
+    PatientParams,
+    check_value,
+    flatten,
+    params_from_mapping,
+)
 from .static_curves import resting_point
 from .volume_loss import CLOSURE_BASES, DRIVES, RULES
 
@@ -40,6 +49,58 @@ def check_command(name: str, value: float) -> float:
         raise ParameterError(f"{name} = {value!r} {unit} is outside the accepted range "
                              f"[{lo:g}, {hi:g}]")
     return float(value)
+
+
+#: Apnea length accepted by :meth:`Patient.start_apnea` (s): (low, high], exclusive low.
+APNEA_DURATION_RANGE_S = (0.0, 600.0)
+
+#: Parameters that :meth:`Patient.update_parameters` may change mid-run: group ->
+#: allowed fields (None = every field of the group). Everything else is part of the
+#: initial conditions or of the state the breath loop owns and is refused by name.
+MID_RUN_PARAMETERS: dict[str, frozenset[str] | None] = {
+    "breathing": frozenset({
+        "a_mus_cmh2o", "rate_br_min", "rate_mode", "target_minute_ventilation_ml_min",
+        "apnea", "apnea_start_s", "apnea_duration_s",
+    }),
+    "chest_wall": None,
+    "upper_airway": None,
+    "collapsible_airway": None,
+    "small_airways": None,
+    "viscoelastic": None,
+    "lung": frozenset({"k_per_cmh2o"}),
+    "interventions": frozenset({"cpap_trigger_f_rec", "cpap_pressure_cmh2o"}),
+    "volume_loss": None,
+    "solver": None,
+}
+
+#: Why a parameter cannot change mid-run (the ParameterError says it).
+_MID_RUN_REFUSALS: dict[str, str] = {
+    "volumes": "lung volumes fix the state's domain (a_w = RV)",
+    "initial": "initial conditions only act at t = 0",
+    "lung": "beta, gamma, c_F and d_F start the volume-loss state the breath loop updates",
+    "interventions.p_ao_cmh2o": "it is the CPAP command; use set_airway_opening_pressure",
+    "breathing.rate_window_breaths": "the V_T window of variable f is sized at start",
+}
+
+
+def check_mid_run(name: str) -> None:
+    """Raise ParameterError if parameter ``group.field`` cannot change mid-run."""
+    group, _, key = name.partition(".")
+    allowed = MID_RUN_PARAMETERS.get(group, frozenset())
+    if allowed is None or key in allowed:
+        return
+    why = _MID_RUN_REFUSALS.get(name) or _MID_RUN_REFUSALS.get(group, "not a mid-run parameter")
+    raise ParameterError(f"parameter '{name}' cannot change mid-run: {why}")
+
+
+def check_apnea_duration(duration_s: float) -> float:
+    """Validate an apnea length (s); ParameterError naming it and the accepted range."""
+    lo, hi = APNEA_DURATION_RANGE_S
+    if not (isinstance(duration_s, (int, float)) and not isinstance(duration_s, bool)
+            and math.isfinite(duration_s) and lo < duration_s <= hi):
+        raise ParameterError(f"apnea duration_s = {duration_s!r} s is outside the accepted "
+                             f"range ({lo:g}, {hi:g}]")
+    return float(duration_s)
 
 
 class SolverError(RuntimeError):
@@ -146,6 +207,80 @@ class Patient:
     def set_larynx_resistance(self, r_u_m_cmh2o_s_l: float) -> None:
         """Expiratory laminar upper-airway resistance R_u,m (cmH2O s/L); 200 = braking."""
         eq.set_larynx(self.p, check_command("larynx_resistance", r_u_m_cmh2o_s_l))
+
+    # ------------------------------------------------------ mid-run changes
+    def update_parameters(self, overrides: Mapping[str, Any]) -> None:
+        """Change parameters mid-run, keeping the state and the run's history.
+
+        ``overrides`` is flat (``{'breathing.a_mus_cmh2o': 1.5}``) or nested
+        (``{'breathing': {'a_mus_cmh2o': 1.5}}``) and validated like a parameter
+        file (ParameterError naming the parameter on bad input; nothing changes
+        then). Allowed: :data:`MID_RUN_PARAMETERS` (breathing pattern, chest wall,
+        upper/collapsible/small airways, viscoelastic tissue, lung k, CPAP trigger
+        settings, volume-loss options, solver tolerances); volumes, initial
+        conditions, the recruitment curve (beta, gamma, c_F, d_F, which the volume
+        loss updates), the P_ao command and the V_T window are refused.
+
+        Kept: the state y, time, breath index, the volume-loss state (c_F, d_F,
+        gamma, alpha, previous F_rec|EI), the commands in force (P_ao, larynx
+        resistance, unless ``upper_airway.expiratory_r_u_m_cmh2o_s_l`` is given),
+        the CPAP-trigger and failure flags, the variable-f window and the
+        integrator's step size. Mechanical parameters act from the next instant;
+        the breathing pattern (A_mus, rate) from the next breath, so Eq (13)
+        stays continuous within a breath; at a breath boundary (e.g. after
+        :meth:`run_breaths`) that is the breath about to start.
+        ``self.params`` reflects the new values. Node-only keys
+        (``use_sim_time`` ...) are ignored as in parameter files.
+        """
+        flat = {k: v for k, v in flatten(dict(overrides)).items()
+                if k not in NODE_PARAMETER_NAMES}
+        for name, value in flat.items():
+            check_value(name, value)  # unknown names and bad values first
+            check_mid_run(name)
+        new = params_from_mapping(flat, self.params)
+        p_new = eq.pack(new)
+        old = self.p
+        for slot in (eq.PAO, eq.CF, eq.DF, eq.GAMMA, eq.ALPHA, eq.BETA, eq.AMUS, eq.PERIOD):
+            p_new[slot] = old[slot]
+        if "upper_airway.expiratory_r_u_m_cmh2o_s_l" not in flat:
+            if p_new[eq.RUM_I] == old[eq.RUM_I] and p_new[eq.KU_I] == old[eq.KU_I]:
+                p_new[eq.RUM_E], p_new[eq.KU_E] = old[eq.RUM_E], old[eq.KU_E]
+            else:  # keep the larynx command (expiratory R_u,m); K_u scales with it
+                eq.set_larynx(p_new, old[eq.RUM_E] * units.PER_ML_TO_PER_L)
+        if not ig.in_domain(self.y, p_new):
+            raise ParameterError(f"parameters {', '.join(sorted(flat))}: the current state "
+                                 "lies outside the new model's domain (e.g. V_c >= V_c,max)")
+        sc_new = scenario_vector(new)
+        at_boundary = self.ls[bl.LS_TAU] == 0.0 and self.ls[bl.LS_IN_APNEA] == 0.0
+        if at_boundary:  # the breath about to start takes the new pattern
+            p_new[eq.AMUS] = sc_new[bl.SC_AMUS]
+            if sc_new[bl.SC_RATE_VARIABLE] == 0.0 or self.ls[bl.LS_VT_COUNT] == 0.0:
+                p_new[eq.PERIOD] = sc_new[bl.SC_PERIOD0]
+        self.p[:] = p_new
+        self.sc[:] = sc_new
+        self.params = new
+
+    def start_apnea(self, duration_s: float) -> None:
+        """An apnea (A_mus = 0) of ``duration_s`` s in (0, 600], from the next breath boundary.
+
+        Uses the model's apnea mechanism (docs/model.md, "Apnea"): the apnea
+        replaces one breath, is flagged ``apnea`` in the breath metrics, and is
+        not a breath for the failure check, the CPAP trigger, the volume loss
+        or the V_T average. At a breath boundary (``t_s`` at the start of a
+        breath, e.g. after :meth:`run_breaths`) it starts now; mid-breath the
+        current breath finishes first. A later request before it starts
+        replaces the duration; a scheduled ``breathing.apnea`` due at the same
+        boundary follows it (at a boundary where the scheduled apnea has just
+        begun, that apnea takes the new length).
+        """
+        duration = check_apnea_duration(duration_s)
+        if self.ls[bl.LS_TAU] == 0.0:
+            self.ls[bl.LS_IN_APNEA] = 1.0
+            self.p[eq.AMUS] = 0.0
+            self.p[eq.PERIOD] = duration
+            self.ls[bl.LS_APNEA_REQUEST] = 0.0
+        else:
+            self.ls[bl.LS_APNEA_REQUEST] = duration
 
     # ------------------------------------------------------------ integration
     def advance(self, duration_s: float, sample_period_s: float = 0.0,
