@@ -284,11 +284,18 @@ class Patient:
 
     # ------------------------------------------------------------ integration
     def advance(self, duration_s: float, sample_period_s: float = 0.0,
-                stop_on_failure: bool = False) -> Chunk:
-        """Integrate ``duration_s`` of simulated time; return samples and breaths."""
+                stop_on_failure: bool = False, max_breaths: int | None = None) -> Chunk:
+        """Integrate ``duration_s`` of simulated time; return samples and breaths.
+
+        With ``max_breaths`` the call also stops at the end of that many
+        completed breaths (``max_breaths=1``: exactly at the next breath
+        boundary, or at ``duration_s`` if that comes first).
+        """
         t_target = self.t_s + duration_s
         n_samples = int(math.ceil(duration_s / sample_period_s)) + 2 if sample_period_s > 0 else 0
         n_breaths = int(math.ceil(duration_s / self.sc[bl.SC_PERIOD_MIN])) + 2
+        if max_breaths is not None:
+            n_breaths = min(n_breaths, max(1, int(max_breaths)))
         samples = np.empty((n_samples, len(SAMPLE_COLUMNS)))
         metrics = np.empty((n_breaths, bl.N_MET))
         n_s, n_b = bl.advance(t_target, self.y, self.p, self.sc, self.ls, self.acc,
