@@ -34,7 +34,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import model_cmds, recording_cmds
+    from . import cohort_cmds, model_cmds, recording_cmds
 
     parser = argparse.ArgumentParser(
         prog="preterm-lung",
@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     model_cmds.add_parsers(sub)
     recording_cmds.add_parsers(sub)
+    cohort_cmds.add_parsers(sub)
     return parser
 
 

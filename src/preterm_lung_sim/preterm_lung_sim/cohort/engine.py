@@ -1,0 +1,247 @@
+"""The Dask engine: batches of patients on a LocalCluster or an existing cluster.
+
+* Default: an embedded ``LocalCluster`` with one single-threaded worker
+  process per core (``processes=True``, ``threads_per_worker=1``), scheduler
+  and workers on 127.0.0.1 only, no dashboard unless asked for.
+* ``scheduler="tcp://host:8786"``: connect to a running cluster instead
+  (every worker needs the project installed: it imports
+  ``preterm_lung_sim.cohort.runner``).
+* Tasks are batches of patients (:func:`plan_batches`) so the scheduling
+  overhead stays far below simulation time; at most a few batches per worker
+  thread are in flight, so a million-patient cohort never sits in the
+  scheduler's memory at once.
+* Each worker loads the numba kernels once (:class:`WarmUp`, also run on a
+  worker that the nanny restarts); the kernels are cached on disk.
+* The client writes each finished batch as one Parquet part file
+  (:mod:`results`), so Ctrl-C or a crash of the client loses no finished
+  batch, and a rerun skips every patient already on disk. A worker process
+  that dies takes no rows with it: the scheduler reruns its tasks elsewhere.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from preterm_lung_sim.model.params import ParameterError
+
+from . import results
+from .runner import Batch, run_batch, warm_up
+from .sampling import design
+from .spec import CohortSpec
+
+#: Upper bound of patients per task (one task stays seconds long even for slow arms).
+MAX_BATCH = 32
+#: Tasks queued per worker thread (keeps every worker busy, memory bounded).
+IN_FLIGHT_PER_THREAD = 3
+
+
+@dataclass
+class RunStats:
+    """What one call of :func:`run_cohort` did."""
+
+    out: Path
+    total_rows: int
+    done_before: int
+    rows_written: int = 0
+    batches: int = 0
+    failed_batches: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+    workers: int = 0
+    batch_size: int = 0
+    worker_warmup_s: list[float] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return self.done_before + self.rows_written >= self.total_rows
+
+
+def plan_batches(spec: CohortSpec, done: set[int], batch_size: int) -> list[Batch]:
+    """Batches (one arm each) of every patient id not in ``done``, in id order."""
+    values = design(spec)
+    names = tuple(spec.parameter_names)
+    batches: list[Batch] = []
+    for a, arm in enumerate(spec.arms):
+        todo = [s for s in range(spec.patients) if a * spec.patients + s not in done]
+        for i in range(0, len(todo), batch_size):
+            samples = todo[i:i + batch_size]
+            batches.append(Batch(
+                arm=arm.name, base=arm.base, max_hours=arm.max_hours, parameter_names=names,
+                patient_ids=tuple(a * spec.patients + s for s in samples),
+                sample_indices=tuple(samples),
+                values=tuple(tuple(float(v) for v in values[s]) for s in samples)))
+    return batches
+
+
+def auto_batch_size(remaining: int, threads: int) -> int:
+    """About 16 tasks per worker thread, at most :data:`MAX_BATCH` patients each."""
+    return max(1, min(MAX_BATCH, math.ceil(remaining / max(1, 16 * threads))))
+
+
+class WarmUp(WorkerPlugin):
+    """Worker plugin: load the compiled model once when a worker (re)starts."""
+
+    name = "preterm-lung-warmup"
+    idempotent = True
+
+    def setup(self, worker: Any) -> None:
+        worker.preterm_lung_warmup_s = warm_up()
+
+
+def _worker_warmup(dask_worker: Any) -> float:
+    return float(getattr(dask_worker, "preterm_lung_warmup_s", math.nan))
+
+
+@contextlib.contextmanager
+def open_client(scheduler: str | None = None, n_workers: int | None = None,
+                dashboard: bool = False) -> Iterator[Any]:
+    """A Client on ``scheduler`` or on a new local cluster (127.0.0.1 only)."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise ParameterError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    workers = n_workers or os.cpu_count() or 1
+    if workers < 1:
+        raise ParameterError(f"--workers = {workers}: must be at least 1")
+    cluster = LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+        dashboard_address="127.0.0.1:8787" if dashboard else None,
+        worker_dashboard_address=None, silence_logs=logging.ERROR,
+    )
+    client = Client(cluster)
+    if dashboard:
+        print(f"dashboard: {client.dashboard_link}", file=sys.stderr)
+    try:
+        yield client
+    finally:
+        with contextlib.suppress(Exception):
+            client.close()
+        with contextlib.suppress(Exception):
+            cluster.close()
+
+
+def _threads(client: Any) -> int:
+    info = client.scheduler_info()
+    return max(1, sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()))
+
+
+def run_cohort(spec: CohortSpec, out: str | Path, *, client: Any = None,
+               scheduler: str | None = None, n_workers: int | None = None,
+               dashboard: bool = False, batch_size: int | None = None,
+               progress: bool = False,
+               on_batch: Callable[[RunStats], None] | None = None) -> RunStats:
+    """Run (or resume) a cohort into ``out``; every finished batch is on disk at once.
+
+    ``client``: an existing ``distributed.Client`` (tests, notebooks); else one
+    is opened on ``scheduler`` or on a local cluster of ``n_workers`` processes.
+    ``on_batch`` is called after each part file is written.
+    """
+    out = Path(out)
+    results.prepare_output(out, spec)
+    done = results.done_ids(out)
+    stats = RunStats(out=out, total_rows=spec.n_rows,
+                     done_before=len(done & set(range(spec.n_rows))))
+    remaining = spec.n_rows - stats.done_before
+    if remaining == 0:
+        return stats
+    start = time.perf_counter()
+    owned = client is None
+    ctx: Any = (open_client(scheduler, n_workers, dashboard) if owned
+                else contextlib.nullcontext(client))
+    with ctx as cl:
+        cl.register_plugin(WarmUp())
+        threads = _threads(cl)
+        stats.workers = threads
+        size = batch_size or spec.batch_size or auto_batch_size(remaining, threads)
+        stats.batch_size = size
+        batches = plan_batches(spec, done, size)
+        _submit_all(cl, batches, spec, out, stats, threads, progress, on_batch)
+        stats.worker_warmup_s = [v for v in cl.run(_worker_warmup).values()
+                                 if not math.isnan(v)]
+    stats.wall_s = time.perf_counter() - start
+    return stats
+
+
+def _submit_all(client: Any, batches: list[Batch], spec: CohortSpec, out: Path,
+                stats: RunStats, threads: int, progress: bool,
+                on_batch: Callable[[RunStats], None] | None) -> None:
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    names = spec.parameter_names
+    queue = iter(batches)
+    limit = max(2, IN_FLIGHT_PER_THREAD * threads)
+    first = [client.submit(run_batch, b, pure=False, key=_key(b))
+             for b in _take(queue, limit)]
+    futures = as_completed(first)
+    bar = tqdm(total=stats.total_rows, initial=stats.done_before, desc=spec.name,
+               unit="patient", file=sys.stderr, disable=not progress, smoothing=0.1,
+               dynamic_ncols=True)
+    try:
+        for fut in futures:
+            try:
+                columns = fut.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after 3 deaths
+                stats.failed_batches.append(f"{fut.key}: {type(exc).__name__}: {exc}")
+                columns = None
+            finally:
+                fut.release()
+            if columns is not None:
+                results.write_part(out, columns, names)
+                n = len(columns["patient_id"])
+                stats.rows_written += n
+                stats.batches += 1
+                bar.update(n)
+                if on_batch is not None:
+                    on_batch(stats)
+            for b in _take(queue, 1):
+                futures.add(client.submit(run_batch, b, pure=False, key=_key(b)))
+    except BaseException:
+        with contextlib.suppress(Exception):
+            client.cancel(list(futures.futures))
+        raise
+    finally:
+        bar.close()
+
+
+def _key(batch: Batch) -> str:
+    return f"cohort-{batch.arm}-{batch.patient_ids[0]}-{os.getpid()}-{time.monotonic_ns()}"
+
+
+def _take(it: Iterator[Batch], n: int) -> list[Batch]:
+    out = []
+    for _ in range(n):
+        try:
+            out.append(next(it))
+        except StopIteration:
+            break
+    return out
+
+
+def design_frame(spec: CohortSpec) -> Any:
+    """The sampled parameters per sample index (pandas), for inspection and reports."""
+    import pandas as pd
+
+    values = design(spec)
+    frame = pd.DataFrame(values, columns=spec.parameter_names)
+    frame.insert(0, "sample_index", np.arange(spec.patients))
+    return frame

@@ -1,0 +1,142 @@
+"""Worker side: run one batch of virtual patients to failure (no Dask, no ROS here).
+
+A batch is a plain picklable :class:`Batch`; :func:`run_batch` returns the
+result rows as a column mapping. Every patient ends as exactly one row,
+whatever happens: an inadmissible sampled parameter set (``ParameterError``)
+is status ``invalid``, an integrator failure (``SolverError``) is
+``solver_error``, anything else ``error``; the message says why.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from preterm_lung_sim.model import breath_loop as bl
+from preterm_lung_sim.model.params import ParameterError, PatientParams, params_from_mapping
+from preterm_lung_sim.model.patient import Patient, SolverError
+
+STATUSES = ("ok", "invalid", "solver_error", "error")
+
+#: Result columns besides the sampled parameters, with their meaning.
+RESULT_COLUMNS: dict[str, str] = {
+    "patient_id": "unique row id: arm index * patients + sample index",
+    "arm": "arm (base scenario) name",
+    "sample_index": "index of the sampled parameter set (the same infant across arms)",
+    "status": "ok | invalid (inadmissible parameters) | solver_error | error",
+    "message": "why the status is not ok ('' when ok)",
+    "failed": "reached the failure criterion (volume loss >= 0.9) within the horizon",
+    "censored": "ok but no failure by the horizon",
+    "ttf_s": "time to failure, s (NaN when censored or not ok)",
+    "observed_s": "simulated time reached: TTF if failed, else the horizon (s)",
+    "horizon_s": "the arm's horizon (s)",
+    "breaths": "breaths simulated (apnea included)",
+    "cpap_start_s": "time CPAP started (NaN if never)",
+    "vt_start_ml": "tidal volume V_T of the first breath (ml)",
+    "eelv_start_ml": "end-expiratory lung volume of the first breath (ml)",
+    "vt_end_ml": "V_T of the last breath: at failure, or at the horizon if censored (ml)",
+    "eelv_end_ml": "EELV of the last breath (ml)",
+    "wall_s": "wall time of this patient on its worker (s)",
+    "worker": "host:pid of the worker process that ran it",
+}
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Patients of one arm to run in one task."""
+
+    arm: str
+    base: PatientParams
+    max_hours: float
+    parameter_names: tuple[str, ...]
+    patient_ids: tuple[int, ...]
+    sample_indices: tuple[int, ...]
+    values: tuple[tuple[float, ...], ...]
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def cpap_start_s(metrics: np.ndarray, params: PatientParams, triggered: bool) -> float:
+    """Start of the first breath run at the CPAP pressure after the trigger fired."""
+    if not triggered:
+        return math.nan
+    pao = metrics[:, bl.M_PAO]
+    after = np.nonzero(pao != pao[0])[0] if len(pao) else np.empty(0, dtype=int)
+    if len(after):
+        return float(metrics[after[0], bl.M_START])
+    # Fired at the last breath (its successor was never run), or CPAP equals the
+    # initial airway-opening pressure: the trigger time is the end of that breath.
+    hit = metrics[metrics[:, bl.M_FREC_EI] < params.interventions.cpap_trigger_f_rec]
+    row = hit[0] if len(hit) else metrics[-1]
+    return float(row[bl.M_START] + row[bl.M_DURATION])
+
+
+def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
+                ) -> dict[str, Any]:
+    """One virtual patient to failure or ``max_hours``; the outcome columns of its row."""
+    start = time.perf_counter()
+    nan = math.nan
+    row: dict[str, Any] = {
+        "status": "ok", "message": "", "failed": False, "censored": False, "ttf_s": nan,
+        "observed_s": nan, "horizon_s": max_hours * 3600.0, "breaths": 0,
+        "cpap_start_s": nan, "vt_start_ml": nan, "eelv_start_ml": nan, "vt_end_ml": nan,
+        "eelv_end_ml": nan,
+    }
+    try:
+        params = params_from_mapping(sampled, base) if sampled else base
+        patient = Patient(params)
+        metrics = patient.run(max_hours)
+    except ParameterError as exc:
+        row.update(status="invalid", message=_one_line(exc))
+    except SolverError as exc:
+        row.update(status="solver_error", message=_one_line(exc))
+    except Exception as exc:  # noqa: BLE001 - one bad patient must not stop a cohort
+        row.update(status="error", message=f"{type(exc).__name__}: {_one_line(exc)}")
+    else:
+        ttf = patient.failure_time_s
+        row.update(failed=ttf is not None, censored=ttf is None,
+                   ttf_s=nan if ttf is None else ttf,
+                   observed_s=patient.t_s if ttf is None else ttf,
+                   breaths=len(metrics),
+                   cpap_start_s=cpap_start_s(metrics, params, patient.cpap_triggered))
+        if len(metrics):
+            first = metrics[0]
+            last = metrics[-1]
+            row.update(vt_start_ml=float(first[bl.M_VT]), eelv_start_ml=float(first[bl.M_EELV]),
+                       vt_end_ml=float(last[bl.M_VT]), eelv_end_ml=float(last[bl.M_EELV]))
+    row["wall_s"] = time.perf_counter() - start
+    return row
+
+
+def run_batch(batch: Batch) -> dict[str, list[Any]]:
+    """Every patient of ``batch``; the rows as columns (sampled parameters included)."""
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    columns: dict[str, list[Any]] = {k: [] for k in RESULT_COLUMNS}
+    for name in batch.parameter_names:
+        columns[name] = []
+    for pid, sample, values in zip(batch.patient_ids, batch.sample_indices, batch.values,
+                                   strict=True):
+        sampled = dict(zip(batch.parameter_names, values, strict=True))
+        row = run_patient(batch.base, sampled, batch.max_hours)
+        row.update(patient_id=pid, arm=batch.arm, sample_index=sample, worker=worker)
+        for key in RESULT_COLUMNS:
+            columns[key].append(row[key])
+        for name, value in sampled.items():
+            columns[name].append(value)
+    return columns
+
+
+def warm_up() -> float:
+    """Load (or compile) the numba kernels in this process; return the seconds it took."""
+    start = time.perf_counter()
+    Patient(PatientParams()).run_breaths(1)
+    return time.perf_counter() - start
