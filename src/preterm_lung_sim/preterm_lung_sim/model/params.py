@@ -437,27 +437,71 @@ def ros_parameters(document: Any, source: str = "parameter file") -> dict[str, A
         raise ParameterError(f"{source}: expected a ROS 2 parameter file ('/**: ros__parameters:')")
     merged: dict[str, Any] = {}
     for node_name, body in document.items():
+        name = _short_message(str(node_name))
         if not isinstance(body, dict) or "ros__parameters" not in body:
-            raise ParameterError(
-                f"{source}: entry '{node_name}' has no 'ros__parameters' mapping"
-            )
+            raise ParameterError(f"{source}: entry '{name}' has no 'ros__parameters' mapping")
         params = body["ros__parameters"] or {}
         if not isinstance(params, dict):
-            raise ParameterError(f"{source}: 'ros__parameters' of '{node_name}' must be a mapping")
+            raise ParameterError(f"{source}: 'ros__parameters' of '{name}' must be a mapping")
         merged.update(params)
     return merged
 
 
+#: Largest parameter file read (a full parameter set is a few KB; bigger files are mistakes).
+MAX_PARAMETER_FILE_BYTES = 16 * 1024 * 1024
+#: Longest error message quoted from a parameter file (values can be megabytes long).
+_MAX_MESSAGE_CHARS = 300
+
+
+def _yaml_loader() -> type:
+    """libyaml's C loader when PyYAML has it (5-10x faster, linear), else the Python one."""
+    return getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def _short_message(text: str) -> str:
+    """``text`` cut to :data:`_MAX_MESSAGE_CHARS` (a huge value must not flood the terminal)."""
+    if len(text) <= _MAX_MESSAGE_CHARS:
+        return text
+    return text[: _MAX_MESSAGE_CHARS - 25] + f"... ({len(text)} characters)"
+
+
 def read_yaml(path: str | Path) -> Any:
-    """Read a YAML file, turning I/O and syntax problems into ParameterError."""
+    """Read a YAML file, turning I/O, encoding and syntax problems into ParameterError.
+
+    Missing files, directories, binary (non-UTF-8) files, files over
+    :data:`MAX_PARAMETER_FILE_BYTES` and YAML too deeply nested to parse each
+    give a one-line message naming the file.  Parsing is linear in the file
+    size (libyaml when available).
+    """
+    file = Path(path)
     try:
-        text = Path(path).read_text()
+        if file.is_dir():
+            raise ParameterError(f"'{path}' is a directory, not a parameter file")
+        size = file.stat().st_size
+        if size > MAX_PARAMETER_FILE_BYTES:
+            raise ParameterError(
+                f"'{path}' is {size / 1e6:.1f} MB; parameter files are limited to "
+                f"{MAX_PARAMETER_FILE_BYTES / 1e6:.0f} MB (a full parameter set is a few KB)"
+            )
+        raw = file.read_bytes()
+    except FileNotFoundError:
+        raise ParameterError(f"cannot read '{path}': no such file") from None
     except OSError as exc:
         raise ParameterError(f"cannot read '{path}': {exc.strerror or exc}") from None
     try:
-        return yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(
+            f"'{path}' is not a text (UTF-8) file: byte 0x{raw[exc.start]:02x} at offset "
+            f"{exc.start}"
+        ) from None
+    try:
+        return yaml.load(text, Loader=_yaml_loader())  # a safe loader (C or Python)
     except yaml.YAMLError as exc:
-        raise ParameterError(f"'{path}' is not valid YAML: {str(exc).splitlines()[0]}") from None
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ParameterError(f"'{path}' is not valid YAML: {_short_message(first)}") from None
+    except RecursionError:
+        raise ParameterError(f"'{path}' is nested too deeply to be a parameter file") from None
 
 
 def load_params(path: str | Path, base: PatientParams | None = None) -> PatientParams:
@@ -467,7 +511,9 @@ def load_params(path: str | Path, base: PatientParams | None = None) -> PatientP
     try:
         return params_from_mapping(mapping, base)
     except ParameterError as exc:
-        raise ParameterError(f"{path}: {exc}") from None
+        raise ParameterError(_short_message(f"{path}: {exc}")) from None
+    except RecursionError:
+        raise ParameterError(f"{path}: parameters nested too deeply") from None
 
 
 def to_flat_dict(p: PatientParams) -> dict[str, Any]:

@@ -141,8 +141,17 @@ def resolve(name: str) -> tuple[str, Scenario | None]:
         key = f"s{key}"
     if key in TABLE5:
         return key, TABLE5[key]
-    if Path(name).is_file():
+    path = Path(name)
+    if path.is_file():
         return name, None
+    if path.is_dir():
+        raise ParameterError(
+            f"scenario '{name}' is a directory: give a scenario YAML file or s1..s14 (Table 5)"
+        )
+    if path.exists():
+        raise ParameterError(f"scenario '{name}' is not a regular file")
+    if path.suffix.lower() in (".yaml", ".yml") or "/" in name:
+        raise ParameterError(f"no such scenario file: '{name}'")
     raise ParameterError(
         f"unknown scenario '{name}': use s1..s14 (Table 5) or the path of a scenario YAML"
     )
