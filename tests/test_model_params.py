@@ -115,3 +115,22 @@ def test_commands_outside_accepted_range_are_rejected(setter: str, value: float)
     with pytest.raises(ParameterError, match="outside the accepted range"):
         getattr(patient, setter)(value)
     assert (patient.p == before).all()
+
+
+@pytest.mark.parametrize("c_w", [-2.0, 0.0, 0.7, 3.0])
+def test_derived_b_w_puts_v0_at_zero_chest_wall_pressure(c_w: float) -> None:
+    """b_w = (V_0 - RV)/ln(1 + exp(-c_w/d_w)): Eq 9 gives V_cw(0) = V_0 for any c_w."""
+    from preterm_lung_sim.model.constitutive import chest_wall_volume
+
+    p = PatientParams().replace(chest_wall={"c_w_cmh2o": c_w})
+    v_at_zero = chest_wall_volume.py_func(0.0, p.a_w_ml, p.b_w_ml, c_w, p.chest_wall.d_w_cmh2o)
+    assert v_at_zero == pytest.approx(p.v0_ml, rel=1e-12)
+
+
+def test_explicit_recruitment_offset() -> None:
+    """alpha_from_beta false: alpha is the given constant (0: F_rec = gamma/(1 + e^...))."""
+    p = PatientParams().replace(lung={"alpha_from_beta": False, "alpha_value": 0.0})
+    assert p.alpha == 0.0
+    assert PatientParams().alpha == pytest.approx(-0.76, abs=0.005)  # Table 2
+    with pytest.raises(ParameterError, match="lung.alpha_value"):
+        PatientParams().replace(lung={"alpha_from_beta": False, "alpha_value": 1.0})

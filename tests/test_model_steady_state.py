@@ -9,7 +9,14 @@ from __future__ import annotations
 import pytest
 
 from preterm_lung_sim.model.scenarios import preset_params
-from preterm_lung_sim.model.steady_state import KEYS, PAPER_ROWS, TABLE4, paper_value, steady_state
+from preterm_lung_sim.model.steady_state import (
+    KEYS,
+    PAPER_ROWS,
+    TABLE4,
+    SteadyStateError,
+    paper_value,
+    steady_state,
+)
 
 PRESETS = ("high_cw", "low_cw", "high_cw_braking", "low_cw_braking")
 
@@ -60,3 +67,16 @@ def test_alveolar_tidal_volume_matches_table4_within_2_percent(results: dict,
     """Evidence for V_T = V_A(EI) - V_A(EE) (docs/model.md, 'Tidal volume')."""
     assert results[preset]["tidal_volume_ml"] == pytest.approx(
         TABLE4[preset]["tidal_volume_ml"], rel=0.02)
+
+
+def test_end_expiratory_and_inspiratory_volumes_reported(results: dict) -> None:
+    for preset in PRESETS:
+        r = results[preset]
+        # V(EI) - V(EE) is V_T plus the collapsible airway's swing (< 1 ml).
+        assert r["tidal_volume_ml"] < r["eilv_ml"] - r["eelv_ml"] < r["tidal_volume_ml"] + 1.0
+        assert r["eelv_ml"] > 23.0  # above RV
+
+
+def test_non_convergence_is_reported_not_returned() -> None:
+    with pytest.raises(SteadyStateError, match="no periodic steady state within 3 breaths"):
+        steady_state(preset_params("high_cw"), max_breaths=3)

@@ -61,7 +61,29 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_stability)
 
-    p = sub.add_parser("calibrate", help="fit the volume-loss gain per candidate rule (slow)")
+    p = sub.add_parser(
+        "calibrate", help="fit volume-loss readings on some Table 5 cells, score on others (slow)",
+        description="Fit the free parameter(s) of each candidate volume-loss reading on the fit "
+        "cells, then score it on the score cells it was not fitted on (held out), optionally "
+        "with a leave-one-condition-out cross-validation. CELLS: s3 (constant f), s3:variable, "
+        "s3:variable_apnea, s3:* (all three), constant / variable / variable_apnea (a whole "
+        "column), all (42 cells); comma- or space-separated.")
+    p.add_argument("--candidates", nargs="+", default=None, metavar="NAME",
+                   help="candidate readings (default: every named one; see --list)")
+    p.add_argument("--list", action="store_true", help="list the candidate readings and exit")
+    p.add_argument("--fit", nargs="+", default=["s3"], metavar="CELLS",
+                   help="cells the free parameters are fitted on (default s3)")
+    p.add_argument("--score", nargs="+", default=["all"], metavar="CELLS",
+                   help="cells scored; fit cells are excluded (default all)")
+    p.add_argument("--free", default="gain", metavar="P[,P]",
+                   help="free parameters, one or two of gain, d_f_rate (default gain)")
+    p.add_argument("--cv", action="store_true",
+                   help="also run leave-one-condition-out cross-validation on --cv-cells")
+    p.add_argument("--cv-cells", nargs="+", default=["constant"], metavar="CELLS",
+                   help="cells of the cross-validation (default: the constant-f column)")
+    p.add_argument("--cap", type=float, default=3.0,
+                   help="a cell without failure within CAP x the paper's time counts as "
+                   "log(CAP) (default 3)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_calibrate)
@@ -313,15 +335,64 @@ def stability_markdown(results: list[stab.StabilityResult]) -> str:
 
 # ----------------------------------------------------------------- calibrate
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from preterm_lung_sim.model import calibration
+    from concurrent.futures import ProcessPoolExecutor
 
-    results = calibration.calibrate(jobs=args.jobs)
-    if args.json:
-        _print_json([{"rule": r.rule, "drive": r.drive, "gain": r.gain,
-                      "ttf_hours": r.ttf_hours, "rms_log_error": r.rms_log_error}
-                     for r in results])
+    from tqdm import tqdm
+
+    from preterm_lung_sim.model import calibration as cal
+
+    if args.list:
+        for name, options in cal.CANDIDATES.items():
+            print(f"{name:26s} {json.dumps(options)}")
         return 0
-    print(calibration.format_results(results))
+    if args.jobs < 1:
+        raise CliError(f"--jobs = {args.jobs} must be at least 1")
+    if not (args.cap > 1.0 and math.isfinite(args.cap)):
+        raise CliError(f"--cap = {args.cap!r} must be a number above 1")
+    free = tuple(f for f in args.free.replace(" ", "").split(",") if f)
+    if not 1 <= len(free) <= 2 or len(set(free)) != len(free):
+        raise CliError(f"--free = {args.free!r}: give one or two of "
+                       f"{', '.join(cal.FREE_PARAMETERS)}")
+    names = args.candidates or list(cal.CANDIDATES)
+    unknown = [n for n in names if n not in cal.CANDIDATES]
+    if unknown:
+        raise CliError(f"--candidates: unknown {', '.join(unknown)} (see --list)")
+    fit_cells = cal.parse_cells(args.fit)
+    score_cells = [c for c in cal.parse_cells(args.score) if c not in fit_cells]
+    cv_cells = cal.parse_cells(args.cv_cells) if args.cv else []
+    start = time.perf_counter()
+    results = []
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool, tqdm(
+            total=len(names) * (1 + (len(dict.fromkeys(c[0] for c in cv_cells)))),
+            desc="calibrate", unit="fit", file=sys.stderr, disable=args.json) as bar:
+        for name in names:
+            result = cal.evaluate(name, cal.CANDIDATES[name], fit_cells, score_cells, free,
+                                  args.cap, pool)
+            bar.update(1)
+            if cv_cells:
+                folds, cv_score = cal.loco_cv(cal.CANDIDATES[name], cv_cells, free, args.cap,
+                                              pool, start=result.fitted.values,
+                                              progress=lambda _c: bar.update(1))
+                result.cv, result.cv_score = folds, cv_score
+            results.append(result)
+    results.sort(key=lambda r: (-r.score.within, r.score.rms_log_error))
+    wall = time.perf_counter() - start
+    if args.json:
+        out = [r.as_dict() for r in results]
+        _print_json({"fit": [cal.cell_name(c) for c in fit_cells], "free": list(free),
+                     "held_out": [cal.cell_name(c) for c in score_cells], "cap": args.cap,
+                     "results": out, "wall_s": wall})
+        return 0
+    print(f"fitted {', '.join(free)} on {', '.join(cal.cell_name(c) for c in fit_cells)}; "
+          f"scored on {len(score_cells)} held-out cells\n")
+    print(cal.format_results(results))
+    for r in results:
+        fitted = ", ".join(f"{k} = {v:.4g}" for k, v in r.fitted.values.items())
+        line = f"\n{r.name}: {fitted}; held out: {r.score.summary()}"
+        if r.cv_score is not None:
+            line += f"; leave-one-condition-out CV: {r.cv_score.summary()}"
+        print(line)
+    print(f"\n{wall:.0f} s wall")
     return 0
 
 

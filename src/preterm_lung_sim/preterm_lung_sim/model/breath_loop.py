@@ -61,9 +61,10 @@ TIME_EPS_S = 1e-9
     SC_RATE_VARIABLE, SC_VE_TARGET, SC_WINDOW, SC_APNEA, SC_APNEA_START, SC_APNEA_DUR,
     SC_CPAP_TRIGGER, SC_CPAP_P, SC_LOSS_ON, SC_LOSS_RULE, SC_BROWN_RATIO, SC_GAIN,
     SC_PERMANENT, SC_FAIL_LOSS, SC_AMUS, SC_PERIOD0, SC_RTOL, SC_ATOL, SC_HMAX,
-    SC_PERIOD_MIN, SC_PERIOD_MAX, SC_LOSS_DRIVE, SC_CLOSURE_BASIS,
-) = range(23)
-N_SC = 23
+    SC_PERIOD_MIN, SC_PERIOD_MAX, SC_LOSS_DRIVE, SC_CLOSURE_BASIS, SC_OPEN_NORM, SC_DF_RATE,
+    SC_GAMMA0, SC_ALPHA_FROM_BETA,
+) = range(27)
+N_SC = 27
 
 # ---- loop state ----
 (
@@ -193,11 +194,12 @@ def finish_breath(p: np.ndarray, sc: np.ndarray, ls: np.ndarray, acc: np.ndarray
         c_f, d_f, gamma = shifted_recruitment(
             p[CF], p[DF], p[GAMMA], f_drive, f_rec_ei, ls[LS_PREV_FREC], out[M_PIP],
             int(sc[SC_LOSS_RULE]), sc[SC_BROWN_RATIO], sc[SC_GAIN], sc[SC_PERMANENT],
-            int(sc[SC_CLOSURE_BASIS]),
+            int(sc[SC_CLOSURE_BASIS]), int(sc[SC_OPEN_NORM]), sc[SC_DF_RATE], sc[SC_GAMMA0],
         )
         p[CF], p[DF], p[GAMMA] = c_f, d_f, gamma
         ls[LS_PREV_FREC] = f_rec_ei
-        p[ALPHA] = recruitment_alpha(p[BETA], gamma, c_f, d_f)
+        if sc[SC_ALPHA_FROM_BETA] != 0.0:  # F_rec(0) = beta (Eq 12); else alpha constant
+            p[ALPHA] = recruitment_alpha(p[BETA], gamma, c_f, d_f)
     new_period = next_period(sc, ls, vt_buf, out[M_VT], apnea)
     ls[LS_T0] = t_end
     ls[LS_TAU] = 0.0

@@ -1,29 +1,137 @@
-"""Reproducible calibration of the volume-loss rule against Table 5.
+"""Calibration of the volume-loss reading against Table 5, with honest bookkeeping.
 
-The paper does not state the breath-to-breath rule precisely (docs/model.md,
-"Volume-loss rule"). For each candidate reading (rule x driving point) this
-fits the single free ``gain`` so that simulation 3 (high C_w, constant f)
-fails at the paper's 0.30 h, then runs the other check simulations with that
-gain and scores the candidate by the RMS of log(TTF/paper). Run with
-``preterm-lung calibrate``; the result is written into docs/model.md by hand
-and the chosen values are the defaults in params.py.
+The paper does not state its breath-to-breath rule as a formula (docs/model.md,
+"Volume-loss rule"). A *candidate* is one reading: fixed ``volume_loss.*``
+(and initial ``lung.*``) options. Its one or two free parameters (``gain``,
+optionally ``d_f_rate``) are fitted on the *fit cells* only; the candidate is
+then scored on *score cells* it never saw. Every cell is one (simulation,
+rate variant) of Table 5 and its error is log(TTF/paper); a cell without
+failure within ``cap`` x the paper's time counts as log(cap).
+
+Leave-one-condition-out cross-validation (:func:`loco_cv`): for each
+simulation (condition) among the given cells, refit on the cells of all other
+conditions and predict that condition's cells.
+
+``preterm-lung calibrate`` drives this module; docs/model.md records the runs.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field
 from typing import Any
 
-from . import volume_loss
-from .scenarios import TABLE5, run_to_failure
+from .params import ParameterError, check_value
+from .scenarios import TABLE5, VARIANTS, run_to_failure
 
-RULES = tuple(volume_loss.RULES)
-DRIVES = tuple(volume_loss.DRIVES)
-FIT_SCENARIO = "s3"
-CHECK_SCENARIOS = ("s1", "s5", "s7", "s11", "s13")
+Cell = tuple[str, str]  # (simulation "s3", variant "constant")
+
+#: Parameters a calibration may fit, with the search bounds (log-space fit).
+FREE_PARAMETERS: dict[str, tuple[float, float]] = {
+    "gain": (1e-4, 10.0),
+    "d_f_rate": (1e-3, 10.0),
+}
+
+#: The paper's two printed starting points of the recruitment curve (docs/model.md, "d_F").
+TABLE2_CURVE = {"c_f_cmh2o": 0.1, "d_f_cmh2o": 0.4}
+TABLE4_CURVE = {"c_f_cmh2o": 0.125, "d_f_cmh2o": 0.5}
+
+#: Named candidate readings (fixed options); the free parameters are fitted.
+CANDIDATES: dict[str, dict[str, Any]] = {
+    # Round 1 default: breath-averaged drive, newly-closed gamma, Table 2 curve.
+    "round1_mid": {"volume_loss": {"rule": "brown_ratio", "drive": "mid",
+                                   "open_fraction": "f_rec", "gamma_update": "newly_closed"},
+                   "lung": TABLE2_CURVE},
+    # The literal text: Brown's proportion at EI on c_F and d_F, gamma follows the
+    # closed fraction, Table 4's curve (c_F/d_F = 0.125/0.5).
+    "literal_ei": {"volume_loss": {"rule": "brown_ratio", "drive": "ei",
+                                   "open_fraction": "f_rec", "gamma_update": "follows_closed"},
+                   "lung": TABLE4_CURVE},
+    "literal_ei_table2": {"volume_loss": {"rule": "brown_ratio", "drive": "ei",
+                                          "open_fraction": "f_rec",
+                                          "gamma_update": "follows_closed"},
+                          "lung": TABLE2_CURVE},
+    "literal_ei_over_gamma": {"volume_loss": {"rule": "brown_ratio", "drive": "ei",
+                                              "open_fraction": "f_rec_over_gamma",
+                                              "gamma_update": "follows_closed"},
+                              "lung": TABLE4_CURVE},
+    "literal_ei_newly_closed": {"volume_loss": {"rule": "brown_ratio", "drive": "ei",
+                                                "open_fraction": "f_rec",
+                                                "gamma_update": "newly_closed"},
+                                "lung": TABLE4_CURVE},
+    "literal_ei_all_closed": {"volume_loss": {"rule": "brown_ratio", "drive": "ei",
+                                              "open_fraction": "f_rec",
+                                              "gamma_update": "all_closed"},
+                              "lung": TABLE4_CURVE},
+    "mid_follows": {"volume_loss": {"rule": "brown_ratio", "drive": "mid",
+                                    "open_fraction": "f_rec", "gamma_update": "follows_closed"},
+                    "lung": TABLE4_CURVE},
+    "pip_ei": {"volume_loss": {"rule": "brown_pip", "drive": "ei", "open_fraction": "f_rec",
+                               "gamma_update": "follows_closed"},
+               "lung": TABLE4_CURVE},
+    "cf_ei": {"volume_loss": {"rule": "brown_cf", "drive": "ei", "open_fraction": "f_rec",
+                              "gamma_update": "follows_closed"},
+              "lung": TABLE4_CURVE},
+}
+
+
+# ------------------------------------------------------------------ cells
+def parse_cells(tokens: Iterable[str]) -> list[Cell]:
+    """Cells from tokens: ``s3`` (constant f), ``s3:variable``, ``s3:*`` (three
+    variants), a column name (``constant``, ``variable``, ``variable_apnea``:
+    all 14 rows), or ``all`` (42 cells). Commas separate tokens too."""
+    cells: list[Cell] = []
+    for token in (t for raw in tokens for t in raw.replace(",", " ").split()):
+        key = token.lower()
+        if key == "all":
+            new = [(s, v) for s in TABLE5 for v in VARIANTS]
+        elif key in VARIANTS:
+            new = [(s, key) for s in TABLE5]
+        else:
+            name, _, variant = key.partition(":")
+            if name.isdigit():
+                name = f"s{name}"
+            if name not in TABLE5:
+                raise ParameterError(f"cell '{token}': unknown simulation (use s1..s14, "
+                                     "optionally :constant, :variable, :variable_apnea or :*)")
+            if variant in ("", "constant"):
+                new = [(name, "constant")]
+            elif variant == "*":
+                new = [(name, v) for v in VARIANTS]
+            elif variant in VARIANTS:
+                new = [(name, variant)]
+            else:
+                raise ParameterError(f"cell '{token}': unknown variant '{variant}' (allowed: "
+                                     f"{', '.join(VARIANTS)}, *)")
+        cells += [c for c in new if c not in cells]
+    return cells
+
+
+def paper_hours(cell: Cell) -> float:
+    return TABLE5[cell[0]].paper_ttf_hours[VARIANTS.index(cell[1])]
+
+
+def cell_name(cell: Cell) -> str:
+    return f"{cell[0]}:{cell[1]}"
+
+
+# ------------------------------------------------------------- simulations
+def merge(*mappings: dict[str, Any]) -> dict[str, Any]:
+    """Deep-merge nested override mappings (later ones win)."""
+    out: dict[str, Any] = {}
+    for m in mappings:
+        for key, value in m.items():
+            if isinstance(value, dict) and isinstance(out.get(key), dict):
+                out[key] = merge(out[key], value)
+            else:
+                out[key] = dict(value) if isinstance(value, dict) else value
+    return out
+
+
+def free_overrides(values: dict[str, float]) -> dict[str, Any]:
+    return {"volume_loss": dict(values)}
 
 
 def time_to_failure_hours(scenario: str, variant: str = "constant",
@@ -34,84 +142,243 @@ def time_to_failure_hours(scenario: str, variant: str = "constant",
     return patient.failure_time_s / 3600.0 if patient.failed else None
 
 
-def _loss(rule: str, drive: str, gain: float) -> dict[str, Any]:
-    return {"volume_loss": {"rule": rule, "drive": drive, "gain": gain}}
+def _run_cell(args: tuple[Cell, dict[str, Any], float]) -> float | None:
+    cell, overrides, cap = args
+    return time_to_failure_hours(cell[0], cell[1], overrides, cap * paper_hours(cell))
 
 
-def fit_gain(rule: str, drive: str, target_hours: float | None = None) -> float:
-    """Secant iteration in log space on gain so that TTF(s3) = the paper's value.
+def run_cells(cells: Sequence[Cell], overrides: dict[str, Any], cap: float,
+              pool: Executor | None) -> dict[Cell, float | None]:
+    """TTF (hours) of every cell with the given overrides, in parallel if ``pool``."""
+    jobs = [(c, overrides, cap) for c in cells]
+    order = sorted(range(len(jobs)), key=lambda i: -paper_hours(cells[i]))  # long first
+    if pool is None:
+        results = [_run_cell(jobs[i]) for i in order]
+    else:
+        results = list(pool.map(_run_cell, [jobs[i] for i in order]))
+    return {cells[i]: r for i, r in zip(order, results, strict=True)}
 
-    Starts from a bracket found by stepping the gain x10 until TTF crosses
-    the target (TTF falls monotonically with the gain).
+
+def log_error(ttf: float | None, cell: Cell, cap: float) -> float:
+    """log(TTF/paper); no failure within the cap counts as log(cap)."""
+    return math.log(ttf / paper_hours(cell)) if ttf else math.log(cap)
+
+
+# -------------------------------------------------------------------- fit
+@dataclass
+class Fit:
+    """Fitted free parameters of one candidate on some cells."""
+
+    values: dict[str, float]
+    fit_cells: list[Cell]
+    fit_ttf: dict[Cell, float | None]
+    evaluations: int
+
+
+def fit(candidate: dict[str, Any], fit_cells: Sequence[Cell], free: Sequence[str] = ("gain",),
+        start: dict[str, float] | None = None, cap: float = 3.0,
+        pool: Executor | None = None) -> Fit:
+    """Least squares on log(TTF/paper) over ``fit_cells`` in log-parameter space.
+
+    One free parameter on one cell is a root (secant in log space, as TTF falls
+    monotonically with the gain); otherwise scipy's trust-region least squares.
     """
-    target = target_hours or TABLE5[FIT_SCENARIO].paper_ttf_hours[0]
-    g0, g1 = 0.01, 0.02
-    f0 = _log_ratio(rule, drive, g0, target)
-    f1 = _log_ratio(rule, drive, g1, target)
-    for _ in range(6):
+    for name in free:
+        if name not in FREE_PARAMETERS:
+            raise ParameterError(f"cannot fit '{name}' (allowed: {', '.join(FREE_PARAMETERS)})")
+    if not fit_cells:
+        raise ParameterError("no fit cells given")
+    if len(free) > len(fit_cells):
+        raise ParameterError(f"{len(free)} free parameters need at least as many fit cells "
+                             f"(got {len(fit_cells)})")
+    x0 = {"gain": 0.1, "d_f_rate": 1.0, **(start or {})}
+    fixed = candidate.get("volume_loss", {})
+    for name in free:
+        x0.setdefault(name, float(fixed.get(name, 1.0)))
+    evaluations = 0
+
+    def residuals(logs: Sequence[float]) -> list[float]:
+        nonlocal evaluations
+        evaluations += 1
+        values = {n: math.exp(v) for n, v in zip(free, logs, strict=True)}
+        ttf = run_cells(fit_cells, merge(candidate, free_overrides(values)), cap, pool)
+        return [log_error(ttf[c], c, cap) for c in fit_cells]
+
+    if len(free) == 1 and len(fit_cells) == 1:
+        log_x = _secant_root(lambda v: residuals([v])[0], math.log(x0[free[0]]),
+                             *map(math.log, FREE_PARAMETERS[free[0]]))
+        logs = [log_x]
+    else:
+        from scipy.optimize import least_squares
+
+        lo = [math.log(FREE_PARAMETERS[n][0]) for n in free]
+        hi = [math.log(FREE_PARAMETERS[n][1]) for n in free]
+        start_logs = [min(max(math.log(x0[n]), a + 1e-6), b - 1e-6)
+                      for n, a, b in zip(free, lo, hi, strict=True)]
+        result = least_squares(residuals, start_logs, bounds=(lo, hi), diff_step=0.02,
+                               xtol=1e-3, ftol=1e-4, max_nfev=40)
+        logs = list(result.x)
+    values = {n: float(math.exp(v)) for n, v in zip(free, logs, strict=True)}
+    ttf = run_cells(fit_cells, merge(candidate, free_overrides(values)), cap, pool)
+    return Fit(values, list(fit_cells), ttf, evaluations + 1)
+
+
+def _secant_root(f: Callable[[float], float], x1: float, lo: float, hi: float) -> float:
+    """Root of a decreasing f in [lo, hi]: bracket by steps of ln 10, then secant."""
+    x0 = x1 - math.log(2.0)
+    f0, f1 = f(x0), f(x1)
+    for _ in range(8):
         if f0 * f1 <= 0.0:
             break
-        step = 10.0 if f1 > 0.0 else 0.1
-        g0, f0 = g1, f1
-        g1 = g1 * step
-        f1 = _log_ratio(rule, drive, g1, target)
-    for _ in range(12):
+        step = math.log(10.0) if f1 > 0.0 else -math.log(10.0)
+        x0, f0 = x1, f1
+        x1 = min(max(x1 + step, lo), hi)
+        f1 = f(x1)
+    for _ in range(14):
         if abs(f1) < 0.002 or f1 == f0:
             break
-        lg = math.log(g1) - f1 * (math.log(g1) - math.log(g0)) / (f1 - f0)
-        lg = min(max(lg, math.log(g1) - 3.0), math.log(g1) + 3.0)
-        g0, f0 = g1, f1
-        g1 = math.exp(lg)
-        f1 = _log_ratio(rule, drive, g1, target)
-    return g1
+        x = x1 - f1 * (x1 - x0) / (f1 - f0)
+        x = min(max(x, x1 - 3.0, lo), x1 + 3.0, hi)
+        x0, f0 = x1, f1
+        x1, f1 = x, f(x)
+    return x1
 
 
-def _log_ratio(rule: str, drive: str, gain: float, target: float) -> float:
-    ttf = time_to_failure_hours(FIT_SCENARIO, overrides=_loss(rule, drive, gain), max_hours=10.0)
-    return math.log((ttf or 10.0) / target)
+# ------------------------------------------------------------------ score
+@dataclass
+class Score:
+    """How a set of cells matches the paper."""
+
+    ttf: dict[Cell, float | None]
+    cap: float
+    tolerance: float = 0.15
+
+    def ratio(self, cell: Cell) -> float | None:
+        t = self.ttf[cell]
+        return None if t is None else t / paper_hours(cell)
+
+    @property
+    def within(self) -> int:
+        return sum(1 for c in self.ttf if (r := self.ratio(c)) is not None
+                   and abs(r - 1.0) <= self.tolerance)
+
+    @property
+    def rms_log_error(self) -> float:
+        errs = [log_error(t, c, self.cap) for c, t in self.ttf.items()]
+        return math.sqrt(sum(e * e for e in errs) / len(errs)) if errs else math.nan
+
+    def summary(self) -> str:
+        return f"{self.within}/{len(self.ttf)} within {self.tolerance:.0%}, " \
+               f"RMS log error {self.rms_log_error:.3f}"
 
 
 @dataclass
 class CandidateResult:
-    rule: str
-    drive: str
-    gain: float
-    ttf_hours: dict[str, float | None]
+    """A candidate fitted on the fit cells and scored on the score cells."""
+
+    name: str
+    candidate: dict[str, Any]
+    fitted: Fit
+    score: Score
+    cv: list[dict[str, Any]] = field(default_factory=list)
+    cv_score: Score | None = None
 
     @property
-    def rms_log_error(self) -> float:
-        errs = [math.log(v / TABLE5[k].paper_ttf_hours[0]) if v else math.log(4.0)
-                for k, v in self.ttf_hours.items()]
-        return math.sqrt(sum(e * e for e in errs) / len(errs))
+    def overrides(self) -> dict[str, Any]:
+        return merge(self.candidate, free_overrides(self.fitted.values))
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "candidate": self.name, "options": self.candidate,
+            "fitted": self.fitted.values,
+            "fit_cells": {cell_name(c): _ratio_or_none(t, c)
+                          for c, t in self.fitted.fit_ttf.items()},
+            "score_cells": {cell_name(c): _ratio_or_none(t, c) for c, t in self.score.ttf.items()},
+            "score_within_15_percent": self.score.within, "score_n": len(self.score.ttf),
+            "score_rms_log_error": self.score.rms_log_error,
+            "cv": self.cv,
+            "cv_within_15_percent": None if self.cv_score is None else self.cv_score.within,
+            "cv_n": None if self.cv_score is None else len(self.cv_score.ttf),
+            "cv_rms_log_error": None if self.cv_score is None else self.cv_score.rms_log_error,
+        }
 
 
-def evaluate_candidate(rule: str, drive: str) -> CandidateResult:
-    """Fit the gain on s3, then run the check scenarios."""
-    gain = fit_gain(rule, drive)
-    ttf = {FIT_SCENARIO: time_to_failure_hours(FIT_SCENARIO, overrides=_loss(rule, drive, gain))}
-    for name in CHECK_SCENARIOS:
-        cap = 4.0 * TABLE5[name].paper_ttf_hours[0]
-        ttf[name] = time_to_failure_hours(name, overrides=_loss(rule, drive, gain), max_hours=cap)
-    return CandidateResult(rule, drive, gain, ttf)
+def _ratio_or_none(ttf: float | None, cell: Cell) -> float | None:
+    return None if ttf is None else ttf / paper_hours(cell)
 
 
-def calibrate(candidates: Iterable[tuple[str, str]] | None = None,
-              jobs: int = 2) -> list[CandidateResult]:
-    """Evaluate every candidate reading; best (lowest RMS log error) first."""
-    pairs = list(candidates or [(r, d) for r in RULES for d in DRIVES])
+def evaluate(name: str, candidate: dict[str, Any], fit_cells: Sequence[Cell],
+             score_cells: Sequence[Cell], free: Sequence[str] = ("gain",),
+             cap: float = 3.0, pool: Executor | None = None,
+             start: dict[str, float] | None = None) -> CandidateResult:
+    """Fit ``free`` on ``fit_cells``, then score on ``score_cells`` minus the fit cells."""
+    _validate_candidate(candidate)
+    fitted = fit(candidate, fit_cells, free, start, cap, pool)
+    held = [c for c in score_cells if c not in fitted.fit_cells]
+    ttf = run_cells(held, merge(candidate, free_overrides(fitted.values)), cap, pool)
+    return CandidateResult(name, candidate, fitted, Score(ttf, cap))
+
+
+def loco_cv(candidate: dict[str, Any], cells: Sequence[Cell], free: Sequence[str] = ("gain",),
+            cap: float = 3.0, pool: Executor | None = None,
+            start: dict[str, float] | None = None,
+            progress: Callable[[str], None] | None = None) -> tuple[list[dict[str, Any]], Score]:
+    """Leave-one-condition-out: refit without each simulation, predict its cells."""
+    conditions = list(dict.fromkeys(c[0] for c in cells))
+    folds: list[dict[str, Any]] = []
+    predicted: dict[Cell, float | None] = {}
+    for cond in conditions:
+        train = [c for c in cells if c[0] != cond]
+        test = [c for c in cells if c[0] == cond]
+        if len(train) < len(free):
+            raise ParameterError(f"cross-validation: leaving out {cond} leaves {len(train)} "
+                                 f"cells for {len(free)} parameters")
+        fitted = fit(candidate, train, free, start, cap, pool)
+        ttf = run_cells(test, merge(candidate, free_overrides(fitted.values)), cap, pool)
+        predicted.update(ttf)
+        folds.append({"left_out": cond, "fitted": fitted.values,
+                      "ratios": {cell_name(c): _ratio_or_none(t, c) for c, t in ttf.items()}})
+        if progress is not None:
+            progress(cond)
+    return folds, Score(predicted, cap)
+
+
+def _validate_candidate(candidate: dict[str, Any]) -> None:
+    for group, values in candidate.items():
+        for key, value in values.items():
+            check_value(f"{group}.{key}", value)
+
+
+def calibrate(names: Sequence[str], fit_cells: Sequence[Cell], score_cells: Sequence[Cell],
+              free: Sequence[str] = ("gain",), cap: float = 3.0, jobs: int = 2,
+              progress: Callable[[str], None] | None = None) -> list[CandidateResult]:
+    """Evaluate named candidates; best (most score cells within 15%, then RMS) first."""
+    unknown = [n for n in names if n not in CANDIDATES]
+    if unknown:
+        raise ParameterError(f"unknown candidate(s) {', '.join(unknown)} (allowed: "
+                             f"{', '.join(CANDIDATES)})")
+    results = []
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        results = list(pool.map(evaluate_candidate, *zip(*pairs, strict=True)))
-    return sorted(results, key=lambda r: r.rms_log_error)
+        for name in names:
+            results.append(evaluate(name, CANDIDATES[name], fit_cells, score_cells, free, cap,
+                                    pool))
+            if progress is not None:
+                progress(name)
+    return sorted(results, key=lambda r: (-r.score.within, r.score.rms_log_error))
 
 
-def format_results(results: list[CandidateResult]) -> str:
-    """Markdown table of the calibration."""
-    names = [FIT_SCENARIO, *CHECK_SCENARIOS]
-    head = "| rule | drive | gain | " + " | ".join(
-        f"{n} ({TABLE5[n].paper_ttf_hours[0]:g} h)" for n in names) + " | RMS log err |"
-    lines = [head, "|" + "---|" * (len(names) + 4)]
+def format_results(results: Sequence[CandidateResult]) -> str:
+    """Markdown table: candidate, fitted values, score-cell ratios and score."""
+    if not results:
+        return "(no candidates)"
+    cells = list(results[0].score.ttf)
+    head = ["candidate", "fitted", *[cell_name(c) for c in cells], "within 15%", "RMS log"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
-        cells = [f"{r.ttf_hours[n]:.3g}" if r.ttf_hours[n] else "> 4x" for n in names]
-        lines.append(f"| {r.rule} | {r.drive} | {r.gain:.4g} | " + " | ".join(cells)
-                     + f" | {r.rms_log_error:.3f} |")
+        fitted = ", ".join(f"{k} {v:.4g}" for k, v in r.fitted.values.items())
+        ratios = [f"{x:.2f}" if (x := r.score.ratio(c)) is not None else f"> {r.score.cap:g}x"
+                  for c in cells]
+        lines.append("| " + " | ".join([r.name, fitted, *ratios,
+                                         f"{r.score.within}/{len(cells)}",
+                                         f"{r.score.rms_log_error:.3f}"]) + " |")
     return "\n".join(lines)

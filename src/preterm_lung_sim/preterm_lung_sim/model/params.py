@@ -26,7 +26,7 @@ from typing import Any
 
 import yaml
 
-from .volume_loss import CLOSURE_BASES, DRIVES, RULES
+from .volume_loss import DRIVES, GAMMA_UPDATES, OPEN_FRACTIONS, RULES
 
 
 class ParameterError(ValueError):
@@ -59,13 +59,22 @@ class Volumes:
 
 @dataclass(frozen=True)
 class Lung:
-    """Alveolar compliance curve V_A(P_el), Eqs (10)-(12), Table 2."""
+    """Alveolar compliance curve V_A(P_el), Eqs (10)-(12), Table 2.
+
+    The recruitment offset alpha of Eq (12) is derived from beta (F_rec(0) =
+    beta, Table 2) and re-derived whenever volume loss moves c_F, d_F, gamma
+    (``alpha_from_beta`` true, the default), or is the constant ``alpha_value``
+    (``alpha_from_beta`` false; 0 gives the authors' later F_rec =
+    gamma/(1 + exp(-(P_el - c_F)/d_F))).
+    """
 
     k_per_cmh2o: float = 0.07
     beta: float = 0.01
     gamma: float = 1.0
     c_f_cmh2o: float = 0.1
     d_f_cmh2o: float = 0.4
+    alpha_from_beta: bool = True
+    alpha_value: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -73,7 +82,8 @@ class ChestWall:
     """Softplus chest-wall curve V_cw(P_cw), Eq (9), Tables 2-3.
 
     ``v0_ml`` and ``b_w_ml`` are 0 to mean "derive": V_0 = nu*VC + RV and
-    b_w = (V_0 - RV)/ln 2 (see docs/model.md, "V_0 and b_w").
+    b_w = (V_0 - RV)/ln(1 + exp(-c_w/d_w)) (Eq 9 at P_cw = 0, V = V_0; ln 2
+    for c_w = 0; see docs/model.md, "V_0 and b_w").
     """
 
     nu: float = 0.25
@@ -151,26 +161,30 @@ class Interventions:
 
 @dataclass(frozen=True)
 class VolumeLoss:
-    """Progressive volume loss (section "Progressive volume loss").
+    """Progressive volume loss (section "Progressive volume loss"; docs/model.md).
 
-    ``rule``: ``brown_ratio`` (c_F, d_F multiplied by the Brown radius
-    proportion m), ``brown_pip`` (c_F shifted by (m - 1) PIP, d_F scaled by m),
+    ``rule`` (family): ``brown_ratio`` (c_F, d_F multiplied by 1 + gain (m - 1),
+    m the Brown radius proportion, "this proportion applied to c_F and d_F"),
+    ``brown_pip`` (c_F shifted by gain (m - 1) PIP, "increase with PIP"),
     ``brown_cf`` (c_F only). ``drive``: where the open fraction entering m is
-    read: ``ei`` (F_rec at end-inspiration, the literal text), ``ee``
-    (end-expiration) or ``mid`` (at the mid-tidal P_el, about the breath's
-    mean open fraction). ``gain`` scales m - 1 (1 = literal Brown proportion).
-    Defaults: the calibrated reading (``preterm-lung calibrate``,
-    docs/model.md "Volume-loss rule"): brown_ratio, mid, gain fitted to Table 5
-    simulation 3.
+    read: ``ei`` (F_rec at end-inspiration), ``ee`` (end-expiration) or ``mid``
+    (mid-tidal P_el). ``open_fraction``: F = ``f_rec`` or ``f_rec_over_gamma``.
+    ``gamma_update``: ``newly_closed``, ``follows_closed`` or ``all_closed``
+    (:func:`volume_loss.permanent_closure`). ``d_f_rate``: d_F grows at this
+    multiple of c_F's relative rate (1 = "this proportion applied to c_F and
+    d_F"). ``gain`` scales m - 1 (1 = the literal proportion).
+    Defaults: the calibrated reading of docs/model.md, "Volume-loss rule".
     """
 
     enabled: bool = True
     rule: str = "brown_ratio"
     drive: str = "mid"
+    open_fraction: str = "f_rec"
+    gamma_update: str = "newly_closed"
+    d_f_rate: float = 1.0
     brown_volume_ratio: float = 2.0
     gain: float = 0.03138
     permanent_closure_fraction: float = 0.0
-    closed_fraction: str = "newly_closed"
     failure_volume_loss: float = 0.9
 
 
@@ -226,10 +240,12 @@ class PatientParams:
 
     @property
     def b_w_ml(self) -> float:
-        """b_w = (V_0 - RV)/ln 2 (Eq 9 at P_cw = 0) unless given."""
+        """b_w = (V_0 - RV)/ln(1 + exp(-c_w/d_w)) (Eq 9 at P_cw = 0, V = V_0) unless given."""
         if self.chest_wall.b_w_ml > 0.0:
             return self.chest_wall.b_w_ml
-        return (self.v0_ml - self.volumes.rv_ml) / math.log(2.0)
+        cw = self.chest_wall
+        return (self.v0_ml - self.volumes.rv_ml) / math.log1p(math.exp(-cw.c_w_cmh2o
+                                                                        / cw.d_w_cmh2o))
 
     @property
     def a_w_ml(self) -> float:
@@ -238,7 +254,9 @@ class PatientParams:
 
     @property
     def alpha(self) -> float:
-        """alpha of Eq (12) from beta, gamma, c_F, d_F."""
+        """alpha of Eq (12): from beta, gamma, c_F, d_F, or ``lung.alpha_value``."""
+        if not self.lung.alpha_from_beta:
+            return self.lung.alpha_value
         return recruitment_alpha(
             self.lung.beta, self.lung.gamma, self.lung.c_f_cmh2o, self.lung.d_f_cmh2o
         )
@@ -288,6 +306,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "lung.gamma": (0.0, 1.0, False, True),
     "lung.c_f_cmh2o": (0.0, 100.0, False, True),
     "lung.d_f_cmh2o": (0.0, 100.0, False, True),
+    "lung.alpha_value": (-10.0, 1.0, True, False),
     "chest_wall.nu": (0.0, 1.0, False, False),
     "chest_wall.v0_ml": (0.0, 10000.0, True, True),
     "chest_wall.b_w_ml": (0.0, 10000.0, True, True),
@@ -315,6 +334,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "interventions.p_ao_cmh2o": (-5.0, 30.0, True, True),
     "interventions.cpap_trigger_f_rec": (0.0, 1.0, True, False),
     "interventions.cpap_pressure_cmh2o": (-5.0, 30.0, True, True),
+    "volume_loss.d_f_rate": (0.0, 10.0, True, True),
     "volume_loss.brown_volume_ratio": (1.0, 100.0, False, True),
     "volume_loss.gain": (0.0, 1e4, True, True),
     "volume_loss.permanent_closure_fraction": (0.0, 1.0, True, True),
@@ -331,7 +351,8 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "breathing.rate_mode": ("constant", "variable"),
     "volume_loss.rule": tuple(RULES),
     "volume_loss.drive": tuple(DRIVES),
-    "volume_loss.closed_fraction": tuple(CLOSURE_BASES),
+    "volume_loss.open_fraction": tuple(OPEN_FRACTIONS),
+    "volume_loss.gamma_update": tuple(GAMMA_UPDATES),
 }
 
 
@@ -396,6 +417,11 @@ def validate(p: PatientParams) -> None:
     if p.lung.beta >= p.lung.gamma:
         raise ParameterError(
             f"parameter 'lung.beta' = {p.lung.beta:g} must be below lung.gamma = {p.lung.gamma:g}"
+        )
+    if not p.lung.alpha_from_beta and p.lung.alpha_value >= p.lung.gamma:
+        raise ParameterError(
+            f"parameter 'lung.alpha_value' = {p.lung.alpha_value:g} must be below lung.gamma = "
+            f"{p.lung.gamma:g}"
         )
     if p.initial.v_c_ml >= p.collapsible_airway.v_c_max_ml:
         raise ParameterError(

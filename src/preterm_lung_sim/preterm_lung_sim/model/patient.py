@@ -28,7 +28,7 @@ from .params import (
     params_from_mapping,
 )
 from .static_curves import resting_point
-from .volume_loss import CLOSURE_BASES, DRIVES, RULES
+from .volume_loss import DRIVES, GAMMA_UPDATES, OPEN_FRACTIONS, RULES
 
 #: Column names of a sample row: time, breath index, then the outputs.
 SAMPLE_COLUMNS = ("t_s", "breath_index", *eq.OUTPUT_NAMES)
@@ -133,7 +133,11 @@ def scenario_vector(p: PatientParams) -> np.ndarray:
     sc[bl.SC_BROWN_RATIO] = vl.brown_volume_ratio
     sc[bl.SC_GAIN] = vl.gain
     sc[bl.SC_PERMANENT] = vl.permanent_closure_fraction
-    sc[bl.SC_CLOSURE_BASIS] = CLOSURE_BASES[vl.closed_fraction]
+    sc[bl.SC_CLOSURE_BASIS] = GAMMA_UPDATES[vl.gamma_update]
+    sc[bl.SC_OPEN_NORM] = OPEN_FRACTIONS[vl.open_fraction]
+    sc[bl.SC_DF_RATE] = vl.d_f_rate
+    sc[bl.SC_GAMMA0] = p.lung.gamma
+    sc[bl.SC_ALPHA_FROM_BETA] = 1.0 if p.lung.alpha_from_beta else 0.0
     sc[bl.SC_FAIL_LOSS] = vl.failure_volume_loss
     sc[bl.SC_AMUS] = b.a_mus_cmh2o
     sc[bl.SC_PERIOD0] = 60.0 / b.rate_br_min

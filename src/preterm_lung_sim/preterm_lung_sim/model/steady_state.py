@@ -15,7 +15,7 @@ import numpy as np
 
 from . import breath_loop as bl
 from .params import PatientParams
-from .patient import SAMPLE_COLUMNS, Patient
+from .patient import SAMPLE_COLUMNS, Patient, SolverError
 from .static_curves import resting_point
 
 #: Table 4, per preset: (value) or (low, high) as printed (P_pl of the last column
@@ -44,25 +44,43 @@ KEYS = (
     "tidal_volume_ml", "flow_min_ml_s", "flow_max_ml_s", "alveolar_flow_min_ml_s",
     "alveolar_flow_max_ml_s", "p_a_min", "p_a_max", "p_el_min", "p_el_max",
     "p_ldyn_min", "p_ldyn_max", "p_pl_min", "p_pl_max", "frc_ml", "p_el_frc",
+    "eelv_ml", "eilv_ml",
 )
 
 
+class SteadyStateError(SolverError):
+    """The periodic steady state was not reached (EELV still changing)."""
+
+
 def settle(patient: Patient, max_breaths: int = 400, tol_ml: float = 1e-7) -> np.ndarray:
-    """Breathe until EELV repeats; return the last breath's metrics row."""
+    """Breathe until EELV repeats to ``tol_ml``; return that breath's metrics row.
+
+    Raises SteadyStateError if EELV still changes after ``max_breaths`` breaths
+    (e.g. a patient that never settles), instead of returning the last breath.
+    """
     last = None
+    change = float("nan")
     for _ in range(max_breaths):
         row = patient.run_breaths(1, stop_on_failure=False)[0]
-        if last is not None and abs(row[bl.M_EELV] - last[bl.M_EELV]) < tol_ml:
-            return row
+        if last is not None:
+            change = abs(row[bl.M_EELV] - last[bl.M_EELV])
+            if change < tol_ml:
+                return row
         last = row
-    return last
+    raise SteadyStateError(f"no periodic steady state within {max_breaths} breaths: EELV "
+                           f"still changes by {change:.3g} ml per breath (tolerance "
+                           f"{tol_ml:g} ml)")
 
 
-def steady_state(params: PatientParams, sample_period_s: float = 0.001) -> dict[str, float]:
-    """Table 4 outputs of the periodic steady state (volume loss off)."""
+def steady_state(params: PatientParams, sample_period_s: float = 0.001,
+                 max_breaths: int = 400) -> dict[str, float]:
+    """Table 4 outputs of the periodic steady state (volume loss off).
+
+    Raises SteadyStateError if EELV has not converged within ``max_breaths``.
+    """
     p = params.replace(volume_loss={"enabled": False})
     patient = Patient(p)
-    settle(patient)
+    settle(patient, max_breaths)
     period = 60.0 / p.breathing.rate_br_min
     chunk = patient.advance(period, sample_period_s)
     row = chunk.breaths[-1]
@@ -76,6 +94,7 @@ def steady_state(params: PatientParams, sample_period_s: float = 0.001) -> dict[
         "c_l": row[bl.M_CL], "c_w": row[bl.M_CW], "c_rs": row[bl.M_CRS],
         "r_rs_min": row[bl.M_RMIN], "r_rs_max": row[bl.M_RMAX],
         "minute_ventilation_ml_min": row[bl.M_VE], "tidal_volume_ml": row[bl.M_VT],
+        "eelv_ml": row[bl.M_EELV], "eilv_ml": row[bl.M_EILV],
     }
     for key, column in (("flow", "flow_ml_s"), ("alveolar_flow", "alveolar_flow_ml_s")):
         out[f"{key}_min_ml_s"], out[f"{key}_max_ml_s"] = rng(column)

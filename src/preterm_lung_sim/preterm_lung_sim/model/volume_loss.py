@@ -54,26 +54,58 @@ def driving_pressure(drive: int, p_el_ei: float, p_el_ee: float) -> float:
     return p_el_ei
 
 
+OPEN_F_REC = 0
+OPEN_F_REC_OVER_GAMMA = 1
+OPEN_FRACTIONS = {"f_rec": OPEN_F_REC, "f_rec_over_gamma": OPEN_F_REC_OVER_GAMMA}
+
+
+@njit(cache=True)
+def open_fraction(f_drive: float, gamma: float, normalisation: int) -> float:
+    """The open fraction F entering Brown's proportion (``volume_loss.open_fraction``).
+
+    ``f_rec``: F = F_rec at the driving point, the fraction of the whole lung
+    open (permanently closed units count as closed, the literal "number of
+    collapsed alveoli"). ``f_rec_over_gamma``: F = F_rec/gamma, the open part
+    of the still-recruitable lung. Clamped to [0, 1].
+    """
+    f = f_drive / gamma if (normalisation == OPEN_F_REC_OVER_GAMMA and gamma > 0.0) else f_drive
+    return min(max(f, 0.0), 1.0)
+
+
 CLOSURE_NEWLY_CLOSED = 0
 CLOSURE_ALL_CLOSED = 1
-CLOSURE_BASES = {"newly_closed": CLOSURE_NEWLY_CLOSED, "all_closed": CLOSURE_ALL_CLOSED}
+CLOSURE_FOLLOWS_CLOSED = 2
+GAMMA_UPDATES = {"newly_closed": CLOSURE_NEWLY_CLOSED, "follows_closed": CLOSURE_FOLLOWS_CLOSED,
+                 "all_closed": CLOSURE_ALL_CLOSED}
+CLOSURE_BASES = GAMMA_UPDATES  # former name
 
 
 @njit(cache=True)
 def permanent_closure(gamma: float, f_rec_ei: float, prev_f_rec_ei: float,
-                      permanent_fraction: float, basis: int) -> float:
+                      permanent_fraction: float, basis: int, gamma0: float = 1.0) -> float:
     """gamma_next = gamma (1 - %permanent * F_closed) (section "Progressive volume loss").
 
-    ``newly_closed`` (default): F_closed = (F_rec|EI,previous - F_rec|EI)/gamma,
-    the recruitable fraction that closed during this breath, so 10% of what
-    closes becomes permanent; with %permanent = 100% gamma tracks F_rec|EI ("F_rec|EI
-    becomes the new gamma"). ``all_closed``: F_closed = 1 - F_rec|EI/gamma, every
-    breath again (compounds: 10% of the whole closed fraction per breath).
-    The first breath (no previous value, ``prev_f_rec_ei`` < 0) uses gamma as
-    the previous value, where both readings agree. docs/model.md compares them.
+    The paper leaves open what F_closed is and which gamma multiplies it
+    (``volume_loss.gamma_update``):
+
+    * ``newly_closed``: F_closed = (F_rec|EI,previous - F_rec|EI)/gamma, clamped
+      at 0: the recruitable fraction that closed during this breath, so 10% of
+      what closes becomes permanent and re-opening never un-closes.
+    * ``follows_closed``: gamma_next = gamma_0 (1 - %permanent (1 - F_rec|EI/gamma_0)):
+      F_closed is the fraction closed at this EI, and gamma follows it, so
+      units re-opened by CPAP become recruitable again.
+    * ``all_closed``: F_closed = 1 - F_rec|EI/gamma with gamma_current, counted
+      again every breath (compounds: 10% of the whole deficit per breath).
+
+    With %permanent = 100% all three give "F_rec|EI becomes the new gamma"
+    on the first breath; with 0% gamma stays. The first breath (no previous
+    value, ``prev_f_rec_ei`` < 0) uses gamma as the previous value.
     """
     if gamma <= 0.0 or permanent_fraction == 0.0:
         return gamma
+    if basis == CLOSURE_FOLLOWS_CLOSED:
+        closed = min(max(1.0 - f_rec_ei / gamma0, 0.0), 1.0)
+        return gamma0 * (1.0 - permanent_fraction * closed)
     prev = gamma if (basis == CLOSURE_ALL_CLOSED or prev_f_rec_ei < 0.0) else prev_f_rec_ei
     closed = min(max((prev - f_rec_ei) / gamma, 0.0), 1.0)
     return gamma * (1.0 - permanent_fraction * closed)
@@ -84,21 +116,26 @@ def shifted_recruitment(
     c_f: float, d_f: float, gamma: float, f_drive: float, f_rec_ei: float,
     prev_f_rec_ei: float, pip: float, rule: int, volume_ratio: float, gain: float,
     permanent_fraction: float, closure_basis: int = CLOSURE_NEWLY_CLOSED,
+    normalisation: int = OPEN_F_REC, d_f_rate: float = 1.0, gamma0: float = 1.0,
 ) -> tuple[float, float, float]:
     """(c_F, d_F, gamma) for the next breath.
 
-    ``f_drive`` is the open fraction entering Brown's proportion (read at the
-    driving point, ``volume_loss.drive``); gamma follows F_rec at EI.
+    ``f_drive`` is F_rec at the driving point (``volume_loss.drive``); the open
+    fraction F of Brown's proportion is it, or it over gamma (``normalisation``).
+    With excess = gain (m(F) - 1): c_F <- c_F (1 + excess) (``brown_ratio``,
+    ``brown_cf``) or c_F + excess PIP (``brown_pip``); d_F <- d_F (1 + d_f_rate
+    excess) (``brown_cf``: d_F fixed). gamma follows F_rec at EI
+    (:func:`permanent_closure`).
     """
-    open_fraction = min(max(f_drive, 0.0), 1.0)
-    excess = gain * (brown_proportion(open_fraction, volume_ratio) - 1.0)
+    f_open = open_fraction(f_drive, gamma, normalisation)
+    excess = gain * (brown_proportion(f_open, volume_ratio) - 1.0)
     if rule == RULE_BROWN_PIP:
         c_next = c_f + excess * max(pip, 0.0)
     else:
         c_next = c_f * (1.0 + excess)
-    d_next = d_f if rule == RULE_BROWN_CF else d_f * (1.0 + excess)
+    d_next = d_f if rule == RULE_BROWN_CF else d_f * (1.0 + d_f_rate * excess)
     g_next = permanent_closure(gamma, f_rec_ei, prev_f_rec_ei, permanent_fraction,
-                               closure_basis)
+                               closure_basis, gamma0)
     if not math.isfinite(c_next):
         c_next = c_f
     return c_next, d_next, g_next
