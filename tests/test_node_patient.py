@@ -31,12 +31,12 @@ from test_node_support import (
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from rclpy.qos import DurabilityPolicy, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from preterm_lung_msgs.msg import BreathMetrics, RespiratoryState  # noqa: E402
+from preterm_lung_sim.interface import contract  # noqa: E402
 from preterm_lung_sim.nodes import _qos  # noqa: E402
 
 START_TIMEOUT = 90.0  # first start may compile the numba core (~10 s on 2 cores)
@@ -138,20 +138,21 @@ def test_topics_types_and_qos(live: Live) -> None:
     types = live.client.topic_types()
     for topic, msgtype in EXPECTED_TOPICS.items():
         assert types[topic] == [msgtype], topic
-    for topic in ("/state", "/volume", "/alveolar_pressure"):
-        (info,) = [i for i in node.get_publishers_info_by_topic(topic) if i.node_name == "patient"]
-        assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
-        assert info.qos_profile.durability == DurabilityPolicy.VOLATILE
-    (info,) = [i for i in node.get_publishers_info_by_topic("/breath")
-               if i.node_name == "patient"]
-    assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-    (info,) = [i for i in node.get_publishers_info_by_topic("/clock") if i.node_name == "patient"]
-    assert info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-    for topic in ("/cpap_pressure", "/larynx_resistance"):
-        (info,) = [i for i in node.get_subscriptions_info_by_topic(topic)
-                   if i.node_name == "patient"]
-        assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
-        assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    # every endpoint's QoS is the contract's (interface/contract.py)
+    for spec in contract.TOPICS:
+        if spec.name in ("breath_waveform",):
+            continue
+        topic = spec.recorded_name
+        infos = (node.get_subscriptions_info_by_topic(topic) if spec.direction == "in"
+                 else node.get_publishers_info_by_topic(topic))
+        mine = [i for i in infos if i.node_name == "patient"]
+        assert mine, topic
+        expected = {(q.reliability, q.durability) for q in
+                    ((spec.qos, contract.COMMAND_VOLATILE_QOS) if spec.qos is contract.COMMAND_QOS
+                     else (spec.qos,))}
+        seen = {(i.qos_profile.reliability.name.lower(), i.qos_profile.durability.name.lower())
+                for i in mine}
+        assert seen == expected, topic
     services = dict(node.get_service_names_and_types())
     assert services["/reset"] == ["std_srvs/srv/Trigger"]
     assert services["/pause"] == ["std_srvs/srv/SetBool"]
@@ -202,7 +203,9 @@ def test_units_sanity(live: Live) -> None:
                         rel_tol=0.05)
     d = live.next_diag()
     assert d.status[0].level == DiagnosticStatus.OK
-    assert d.status[0].hardware_id == "virtual_preterm_patient"
+    # several beds are told apart by the node's fully qualified name (issue 8.4)
+    assert d.status[0].hardware_id == "virtual_preterm_patient:/patient"
+    assert d.status[0].name == "/patient: simulation"
 
 
 @pytest.mark.parametrize("topic,value", [
@@ -370,7 +373,7 @@ def test_sigint_finalises_recording(ros_env: dict[str, str], tmp_path: Path) -> 
     bag = open_bag(bag_dir)
     assert not bag.truncated
     topics = bag.topics
-    for topic in ("/rec/state", "/rec/breath", "/rec/volume", "/clock", "/diagnostics",
+    for topic in ("/rec/state", "/rec/breath", "/rec/volume", "/rec/clock", "/diagnostics",
                   "/rec/cpap_pressure"):
         assert topic in topics, topics
     cpap = [(t, m.data) for _, t, m in bag.messages(["/rec/cpap_pressure"])]
@@ -381,7 +384,7 @@ def test_sigint_finalises_recording(ros_env: dict[str, str], tmp_path: Path) -> 
 
 
 def test_namespaced_patient_and_larynx_command(ros_env: dict[str, str], tmp_path: Path) -> None:
-    """Relative names: a patient in /bed1 uses /bed1/... topics but the global /clock."""
+    """Relative names: a patient in /bed1 uses /bed1/... topics, its clock is /bed1/clock."""
     log = tmp_path / "patient.log"
     with ProcessGroup(env=ros_env) as pg:
         proc = start_node(pg, "patient_node", [
@@ -403,14 +406,14 @@ def test_namespaced_patient_and_larynx_command(ros_env: dict[str, str], tmp_path
             def seen() -> bool:
                 services = dict(node.get_service_names_and_types())
                 return (all(patient_ns(t) == ["/bed1"] for t in (
-                    "/bed1/state", "/bed1/breath", "/clock", "/diagnostics"))
+                    "/bed1/state", "/bed1/breath", "/bed1/clock", "/diagnostics"))
                     and {"/bed1/reset", "/bed1/pause"} <= set(services)
                     and "/bed1" in [i.node_namespace for i in
                                     node.get_subscriptions_info_by_topic(
                                         "/bed1/larynx_resistance")])
 
             client.wait_for(seen, 30, "namespaced endpoints", proc)
-            for topic in ("/state", "/breath"):  # (other tests' clients may subscribe here)
+            for topic in ("/state", "/breath", "/clock"):  # (other clients may subscribe here)
                 assert not [i for i in node.get_publishers_info_by_topic(topic)
                             if i.node_namespace == "/bed1"], topic
 

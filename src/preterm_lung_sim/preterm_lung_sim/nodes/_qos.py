@@ -1,61 +1,40 @@
-"""QoS profiles shared by the patient node, the CPAP controller and the tools.
+"""rclpy QoS profiles built from the interface contract (:mod:`..interface.contract`).
 
-=====================  ===========  ===============  ============  ==========================
-topic                  reliability  durability       history       why
-=====================  ===========  ===============  ============  ==========================
-streams (``state``,    reliable     volatile         keep_last 100 a patient running faster than
-``alveolar_pressure``,                                             real time does not drop
-``pleural_pressure``,                                              samples for a subscriber
-``flow``, ``volume``)                                              that keeps up on average
-``breath``             reliable     transient_local  keep_last 1000 late joiners get the recent
-                                                                   breath history
-commands               reliable     transient_local  keep_last 1   "latched": a patient started
-(``cpap_pressure``,                                                late gets the last setting;
-``larynx_resistance``)                                             publishers AND subscribers
-                                                                   must use this profile
-``/clock``             best_effort  volatile         keep_last 1   as rclcpp ``ClockQoS`` and
-                                                                   rclpy's TimeSource subscription
-``/diagnostics``       reliable     volatile         keep_last 10  ROS default
-``breath_ack``         reliable     volatile         keep_last 100 lockstep acknowledgements
-(controller -> patient)                                            (``breath_sync``)
-=====================  ===========  ===============  ============  ==========================
-
-``preterm_lung_sim.recording.qos.default_qos(topic)`` gives the same profiles in
-the rosbag2 YAML form (offered QoS stored in a bag); a test checks they agree.
+The profiles, and why each topic has its own, are defined once in the
+contract; this module only turns them into ``rclpy.qos.QoSProfile`` objects.
 """
 
 from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-# The rosbag2 YAML form of these profiles (``recording.qos.default_qos``) lives
-# in the recording library, which needs no rclpy; the depths are defined there.
-from preterm_lung_sim.recording.qos import BREATH_DEPTH, STREAM_DEPTH
+from preterm_lung_sim.interface import contract as c
 
-STREAM_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
-)
-BREATH_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=BREATH_DEPTH,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-COMMAND_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-CLOCK_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
-)
-ACK_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=100,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
-)
-DIAGNOSTICS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
-)
 
-STREAM_TOPICS = ("alveolar_pressure", "pleural_pressure", "flow", "volume", "state")
-COMMAND_TOPICS = ("cpap_pressure", "larynx_resistance")
+def profile(spec: c.QosSpec) -> QoSProfile:
+    """The rclpy profile of a contract QoS spec."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST if spec.history == "keep_last" else HistoryPolicy.KEEP_ALL,
+        depth=spec.depth,
+        reliability=(ReliabilityPolicy.RELIABLE if spec.reliability == "reliable"
+                     else ReliabilityPolicy.BEST_EFFORT),
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == "transient_local"
+                    else DurabilityPolicy.VOLATILE),
+    )
+
+
+def topic_qos(name: str) -> QoSProfile:
+    """The profile of a patient topic by name (``state``, ``/bed1/breath``)."""
+    return profile(c.topic(name).qos)
+
+
+STREAM_QOS = profile(c.STREAM_QOS)
+BREATH_QOS = profile(c.BREATH_QOS)
+COMMAND_QOS = profile(c.COMMAND_QOS)
+COMMAND_VOLATILE_QOS = profile(c.COMMAND_VOLATILE_QOS)
+CLOCK_QOS = profile(c.CLOCK_QOS)
+ACK_QOS = profile(c.ACK_QOS)
+DIAGNOSTICS_QOS = profile(c.DIAGNOSTICS_QOS)
+WAVEFORM_QOS = profile(c.WAVEFORM_QOS)
+STREAM_TOPICS = c.STREAM_TOPICS
+COMMAND_TOPICS = c.COMMAND_TOPICS

@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from .definitions import COMMAND_TOPICS
+from preterm_lung_sim.interface import contract
 
 #: RMW_DURATION_INFINITE as rosbag2 (Jazzy) writes it.
 INFINITE = {"sec": 9223372036, "nsec": 854775807}
@@ -39,27 +39,18 @@ def qos_dict(
     }
 
 
-#: Depths of the patient's publishers (as ``nodes/_qos.py``, which needs rclpy).
-STREAM_DEPTH = 100
-BREATH_DEPTH = 1000
-
-
 def default_qos(topic: str) -> list[dict[str, Any]]:
     """Offered QoS profile list of the patient's publisher of ``topic``.
 
-    Matched on the last name component, so ``/ns/state`` gets the ``state``
-    profile; the node's rclpy profiles (``nodes/_qos.py``) agree (checked by a test).
+    From the interface contract (``interface.contract``), matched on the last
+    name component, so ``/ns/state`` gets the ``state`` profile; unknown
+    topics get the ROS default (reliable, volatile, depth 10).
     """
-    name = "/" + topic.rstrip("/").rsplit("/", 1)[-1]
-    if name in COMMAND_TOPICS:
-        return [qos_dict("reliable", "transient_local", 1)]
-    if name == "/clock":
-        return [qos_dict("best_effort", "volatile", 1)]
-    if name == "/breath":
-        return [qos_dict("reliable", "transient_local", BREATH_DEPTH)]
-    if name == "/diagnostics":
+    try:
+        spec = contract.topic(topic).qos
+    except KeyError:
         return [qos_dict("reliable", "volatile", 10)]
-    return [qos_dict("reliable", "volatile", STREAM_DEPTH)]
+    return [qos_dict(spec.reliability, spec.durability, spec.depth, spec.history)]
 
 
 def dump_profiles(profiles: list[dict[str, Any]]) -> str:

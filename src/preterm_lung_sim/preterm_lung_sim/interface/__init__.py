@@ -1,0 +1,1 @@
+"""The interface contract and the scenario resolver (no rclpy)."""

@@ -1,0 +1,1 @@
+"""The patient over time, without ROS (pacing, lockstep, commands, events)."""
