@@ -13,14 +13,13 @@ from pathlib import Path
 from typing import Any
 
 from preterm_lung_sim.model import stability as stab
-from preterm_lung_sim.model.params import PatientParams, load_params
+from preterm_lung_sim.model.params import PatientParams
 from preterm_lung_sim.model.patient import Patient
 from preterm_lung_sim.model.scenarios import (
     TABLE5,
     VARIANTS,
     resolve,
     run_to_failure,
-    scenario_from_file,
     scenario_params,
 )
 from preterm_lung_sim.model.steady_state import KEYS, steady_state
@@ -96,13 +95,14 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 # ------------------------------------------------------------------ helpers
 def _params_for(config: str) -> PatientParams:
-    """A preset name (high_cw) or a parameter YAML path."""
-    from preterm_lung_sim.model.scenarios import preset_params
+    """A preset (high_cw), a Table 5 row, or a scenario / parameter YAML path.
 
-    path = Path(config)
-    if path.suffix in (".yaml", ".yml") or path.exists():
-        return load_params(path)
-    return preset_params(config)
+    One resolver for the node and the CLI (``interface.scenario``): a ``ros2 param
+    dump`` of a running patient is accepted (its node parameters are not the model's).
+    """
+    from preterm_lung_sim.interface.scenario import load_scenario
+
+    return load_scenario(config).params
 
 
 def _print_json(obj: Any) -> None:
@@ -128,7 +128,7 @@ def cmd_steady_state(args: argparse.Namespace) -> int:
 def simulation_params(name: str, rate: str | None, apnea: bool) -> tuple[str, PatientParams]:
     """Parameters of ``simulate``'s SCENARIO with the rate/apnea options applied."""
     key, row = resolve(name)
-    params = scenario_params(row) if row is not None else scenario_from_file(key)
+    params = scenario_params(row) if row is not None else _params_for(key)
     if row is not None and apnea and rate is None:
         rate = "variable"  # Table 5's apnea column is "variable f including a 20 s apnea"
     changes: dict[str, Any] = {}
