@@ -31,6 +31,9 @@ data_files = [
         _rel_glob("config/*.yaml") + _rel_glob("config/*.yml"),
     ),
 ]
+_suites = _rel_glob("config/suites/*.yaml")
+if _suites:
+    data_files.append(("share/" + package_name + "/config/suites", _suites))
 _dds = _rel_glob("config/dds/*.xml")
 if _dds:
     data_files.append(("share/" + package_name + "/config/dds", _dds))
@@ -53,6 +56,11 @@ setup(
             "recorder_node = preterm_lung_sim.nodes.recorder_node:main",
             "replay_node = preterm_lung_sim.nodes.replay_node:main",
             "preterm-lung = preterm_lung_sim.cli.main:main",
+            "trial = preterm_lung_sim.cli.trial_cmds:main",
+            "none_controller = preterm_lung_sim.nodes.reference_controllers:none_main",
+            "fixed_controller = preterm_lung_sim.nodes.reference_controllers:fixed_main",
+            "threshold_controller = preterm_lung_sim.nodes.reference_controllers:threshold_main",
+            "pi_controller = preterm_lung_sim.nodes.reference_controllers:pi_main",
         ],
     },
 )

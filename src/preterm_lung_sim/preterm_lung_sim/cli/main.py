@@ -34,7 +34,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import cohort_cmds, model_cmds, recording_cmds
+    from . import cohort_cmds, model_cmds, recording_cmds, trial_cmds
 
     parser = argparse.ArgumentParser(
         prog="preterm-lung",
@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     model_cmds.add_parsers(sub)
     recording_cmds.add_parsers(sub)
     cohort_cmds.add_parsers(sub)
+    trial_cmds.add_parsers(sub)
     return parser
 
 

@@ -1,0 +1,191 @@
+"""``preterm-lung trial``: run a CPAP controller node against a scenario suite and score it.
+
+Also the ``trial`` executable of the ROS package (``ros2 run preterm_lung_sim
+trial ...``), with the same arguments.  See README "Controller trials".
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+DEFAULT_BASE_DOMAIN_ID = 170
+MAX_DOMAIN_ID = 232  # Fast DDS port arithmetic limit
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The trial's options (shared by the subcommand and the ``trial`` executable)."""
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--controller", metavar="CMD",
+                     help="controller command line (any; quoted), e.g. "
+                          "\"ros2 run my_pkg my_cpap_node\"; '--ros-args -p use_sim_time:=true "
+                          "...' is appended")
+    who.add_argument("--ros-run", nargs=2, metavar=("PACKAGE", "EXECUTABLE"),
+                     help="resolve the controller like 'ros2 run PACKAGE EXECUTABLE' "
+                          "(ament index), e.g. --ros-run preterm_lung_sim threshold_controller")
+    p.add_argument("--label", help="name of the controller under test in the report "
+                                   "(default: the executable's name)")
+    p.add_argument("--suite", default="smoke",
+                   help="built-in suite (smoke, table5) or a suite YAML (default smoke)")
+    p.add_argument("--scenarios", nargs="+", metavar="NAME",
+                   help="only these scenarios of the suite")
+    p.add_argument("--max-horizon-h", type=float, metavar="H",
+                   help="cap every scenario's horizon (simulated hours)")
+    p.add_argument("--out", type=Path,
+                   help="output directory (default trials/<label>-<UTC time>)")
+    p.add_argument("--force", action="store_true",
+                   help="replace the results of a previous trial in --out")
+    p.add_argument("--references", default="none,threshold",
+                   help="reference controllers to compare with, comma-separated from none, "
+                        "fixed, threshold, pi (default none,threshold; '' for none at all)")
+    p.add_argument("--jobs", type=int, default=0,
+                   help="beds in parallel (default: number of cores)")
+    p.add_argument("--mode", choices=("lockstep", "free"), default="lockstep",
+                   help="lockstep: the patient waits for each breath_ack (reproducible; "
+                        "default); free: the patient runs at --rtf")
+    p.add_argument("--rtf", type=float, default=100.0,
+                   help="free mode: real-time factor (0 = as fast as possible; default 100)")
+    p.add_argument("--base-domain-id", type=int, default=DEFAULT_BASE_DOMAIN_ID,
+                   help=f"bed k runs in ROS_DOMAIN_ID base + k mod span (default "
+                        f"{DEFAULT_BASE_DOMAIN_ID})")
+    p.add_argument("--domain-span", type=int, default=30,
+                   help="number of domain ids the beds cycle through (default 30)")
+    p.add_argument("--start-timeout-s", type=float, default=60.0,
+                   help="wall seconds for the patient and the controller to be ready "
+                        "(default 60)")
+    p.add_argument("--max-wall-s", type=float, default=3600.0,
+                   help="wall-clock limit per bed (default 3600)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the scorecard as JSON")
+
+
+def add_parsers(sub: Any) -> None:
+    p = sub.add_parser("trial", help="score a CPAP controller node on a scenario suite",
+                       description=__doc__.splitlines()[0])
+    add_arguments(p)
+    p.set_defaults(func=cmd_trial)
+
+
+def _check(args: argparse.Namespace) -> None:
+    from preterm_lung_sim.cli.main import CliError
+
+    def bad(option: str, value: Any, allowed: str) -> CliError:
+        return CliError(f"{option} = {value!r} is outside the allowed range {allowed}")
+
+    if args.jobs < 0:
+        raise bad("--jobs", args.jobs, "[0, inf) (0 = number of cores)")
+    if not 1 <= args.domain_span <= 100:
+        raise bad("--domain-span", args.domain_span, "[1, 100]")
+    if not 0 <= args.base_domain_id <= MAX_DOMAIN_ID - args.domain_span + 1:
+        raise bad("--base-domain-id", args.base_domain_id,
+                  f"[0, {MAX_DOMAIN_ID - args.domain_span + 1}] (with --domain-span "
+                  f"{args.domain_span})")
+    if not 0.0 <= args.rtf <= 1e6:
+        raise bad("--rtf", args.rtf, "[0, 1e6]")
+    if not 0.0 < args.start_timeout_s <= 3600.0:
+        raise bad("--start-timeout-s", args.start_timeout_s, "(0, 3600]")
+    if not 0.0 < args.max_wall_s:
+        raise bad("--max-wall-s", args.max_wall_s, "(0, inf)")
+    if args.max_horizon_h is not None and not 0.0 < args.max_horizon_h <= 1000.0:
+        raise bad("--max-horizon-h", args.max_horizon_h, "(0, 1000]")
+    if args.label is not None and not re.match(r"^[A-Za-z0-9_.-]{1,64}$", args.label):
+        raise CliError(f"--label = {args.label!r} must match [A-Za-z0-9_.-]{{1,64}}")
+
+
+def options_from_args(args: argparse.Namespace) -> Any:
+    """TrialOptions from parsed arguments (raises CliError / SuiteError / TrialError)."""
+    from preterm_lung_sim.cli.main import CliError
+    from preterm_lung_sim.trial.bed import BedConfig, ControllerSpec, package_executable
+    from preterm_lung_sim.trial.runner import TrialOptions
+    from preterm_lung_sim.trial.suite import load_suite
+
+    _check(args)
+    suite = load_suite(args.suite).select(args.scenarios).capped(args.max_horizon_h)
+    if args.ros_run:
+        exe = package_executable(*args.ros_run)
+        label = args.label or args.ros_run[1]
+        controller = ControllerSpec(label, (str(exe),))
+    else:
+        spec = ControllerSpec.from_command("x", args.controller)
+        argv = spec.argv
+        if argv[:2] == ("ros2", "run") and len(argv) >= 4:
+            name = argv[3]
+        elif Path(argv[0]).name.startswith("python") and len(argv) >= 2:
+            name = Path(argv[-1] if argv[1] == "-m" else argv[1]).stem
+        else:
+            name = Path(argv[0]).name
+        label = args.label or re.sub(r"[^A-Za-z0-9_.-]", "_", name)[:64] or "controller"
+        controller = ControllerSpec(label, spec.argv)
+    refs = tuple(r.strip() for r in args.references.split(",") if r.strip())
+    if len(set(refs)) != len(refs):
+        raise CliError(f"--references = {args.references!r}: a reference is listed twice")
+    out = args.out or Path("trials") / (
+        f"{controller.label}-{dt.datetime.now(dt.UTC).strftime('%Y%m%dT%H%M%SZ')}")
+    bed = BedConfig(mode=args.mode, rtf=args.rtf, start_timeout_s=args.start_timeout_s,
+                    max_wall_s=args.max_wall_s)
+    return TrialOptions(suite=suite, controller=controller, out_dir=out, references=refs,
+                        jobs=args.jobs, base_domain_id=args.base_domain_id,
+                        domain_span=args.domain_span, bed=bed,
+                        progress=not args.no_progress and sys.stderr.isatty(),
+                        force=args.force)
+
+
+def cmd_trial(args: argparse.Namespace) -> int:
+    from preterm_lung_sim.cli.main import CliError
+    from preterm_lung_sim.trial.bed import TrialError
+    from preterm_lung_sim.trial.policies import PolicyParameterError
+    from preterm_lung_sim.trial.runner import run_trial
+    from preterm_lung_sim.trial.suite import SuiteError
+
+    try:
+        opts = options_from_args(args)
+    except (SuiteError, TrialError, PolicyParameterError) as exc:
+        raise CliError(str(exc)) from None
+    n_beds = len(opts.suite.scenarios) * (1 + len(opts.references))
+    print(f"trial: {opts.controller.label} ({opts.controller.display()}) on suite "
+          f"'{opts.suite.name}' ({len(opts.suite.scenarios)} scenarios, up to {n_beds} beds, "
+          f"{opts.bed.mode}) -> {opts.out_dir}", file=sys.stderr, flush=True)
+    try:
+        result = run_trial(opts)
+    except (SuiteError, TrialError) as exc:
+        raise CliError(str(exc)) from None
+    card = result.scorecard
+    if args.json:
+        print(json.dumps(card, indent=2))
+    else:
+        for row in card["scenarios"]:
+            parts = []
+            for label, e in row["results"].items():
+                ttf = (f"TTF {e['ttf_h']:.3f} h" if e.get("status") == "failed"
+                       else "no failure" if e.get("status") == "censored"
+                       else str(e.get("status")).upper())
+                parts.append(f"{label}: {ttf}")
+            print(f"{row['name']:>20}  " + "; ".join(parts))
+        for fault in card["faults"]:
+            print(f"fault: {fault['scenario']}/{fault['controller']}: {fault.get('detail')}")
+        print(f"report: {result.report_html} (also {result.report_md}, "
+              f"{result.out_dir / 'scorecard.json'}); {card['timing']['wall_s']:.1f} s wall")
+    return 130 if result.interrupted else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``trial`` executable (same options as ``preterm-lung trial``)."""
+    from preterm_lung_sim.cli.main import user_errors
+
+    parser = argparse.ArgumentParser(prog="trial", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return cmd_trial(args)
+    except user_errors() as exc:
+        print(f"trial: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
