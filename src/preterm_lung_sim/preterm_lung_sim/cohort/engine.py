@@ -24,7 +24,9 @@ import contextlib
 import logging
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -90,12 +92,22 @@ def auto_batch_size(remaining: int, threads: int) -> int:
 
 
 class WarmUp(WorkerPlugin):
-    """Worker plugin: load the compiled model once when a worker (re)starts."""
+    """Worker plugin: load the compiled model once when a worker (re)starts.
+
+    ``ignore_sigint`` (our own local cluster only): the workers share the
+    terminal's process group, so Ctrl-C would also hit them mid-task and print
+    their tracebacks; the client handles Ctrl-C and closes the cluster.
+    """
 
     name = "preterm-lung-warmup"
     idempotent = True
 
+    def __init__(self, ignore_sigint: bool = False) -> None:
+        self.ignore_sigint = ignore_sigint
+
     def setup(self, worker: Any) -> None:
+        if self.ignore_sigint and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         worker.preterm_lung_warmup_s = warm_up()
 
 
@@ -168,7 +180,7 @@ def run_cohort(spec: CohortSpec, out: str | Path, *, client: Any = None,
     ctx: Any = (open_client(scheduler, n_workers, dashboard) if owned
                 else contextlib.nullcontext(client))
     with ctx as cl:
-        cl.register_plugin(WarmUp())
+        cl.register_plugin(WarmUp(ignore_sigint=owned))
         threads = _threads(cl)
         stats.workers = threads
         size = batch_size or spec.batch_size or auto_batch_size(remaining, threads)

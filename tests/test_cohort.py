@@ -1,0 +1,183 @@
+"""Virtual cohorts without Dask: cohort files, distributions, designs, survival, rows.
+
+The Dask engine (LocalCluster, resume, killed worker, Sobol) is in
+test_cohort_dask.py.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from conftest import REPO
+
+from preterm_lung_sim.cohort import runner
+from preterm_lung_sim.cohort.distributions import Distribution
+from preterm_lung_sim.cohort.sampling import design, unit_design
+from preterm_lung_sim.cohort.spec import load_cohort, spec_from_mapping
+from preterm_lung_sim.cohort.summary import kaplan_meier, survival_quantile
+from preterm_lung_sim.model.params import ParameterError
+from preterm_lung_sim.model.patient import SolverError
+from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
+
+EXAMPLES = sorted((REPO / "config" / "cohorts").glob("*.yaml"))
+
+
+def mapping(**cohort: object) -> dict:
+    head = {"patients": 8, "seed": 3, "sampler": "sobol", "max_hours": 1.0, **cohort}
+    return {"cohort": head, "arms": {"s3": {"scenario": "s3"}},
+            "distributions": {"chest_wall.d_w_cmh2o":
+                              {"type": "uniform", "low": 0.4, "high": 0.6}}}
+
+
+def test_example_cohorts_load() -> None:
+    assert len(EXAMPLES) >= 2
+    for path in EXAMPLES:
+        spec = load_cohort(path)
+        assert spec.n_rows == spec.patients * len(spec.arms) > 0
+        assert spec.distributions
+        if spec.sampler == "saltelli":
+            assert spec.patients % (len(spec.distributions) + 2) == 0
+
+
+@pytest.mark.parametrize("change, needle", [
+    (lambda m: m["distributions"].update({"lung.nope": {"type": "uniform", "low": 0, "high": 1}}),
+     "unknown parameter 'lung.nope'"),
+    (lambda m: m["distributions"].update(
+        {"lung.d_f_cmh2o": {"type": "uniform", "low": 0.0, "high": 1.0}}),
+     "distributions.lung.d_f_cmh2o.low"),
+    (lambda m: m["distributions"].update(
+        {"lung.d_f_cmh2o": {"type": "gamma", "low": 0.1, "high": 1.0}}),
+     "must be one of uniform, normal, lognormal, triangular"),
+    (lambda m: m["distributions"].update(
+        {"lung.d_f_cmh2o": {"type": "normal", "mean": 2.0, "sd": 0.1, "low": 0.1, "high": 1}}),
+     "mean = 2: must lie in [low, high]"),
+    (lambda m: m["distributions"].update(
+        {"breathing.rate_window_breaths": {"type": "uniform", "low": 10, "high": 20}}),
+     "not a real-valued parameter"),
+    (lambda m: m["cohort"].pop("seed"), "missing 'cohort.seed'"),
+    (lambda m: m["cohort"].update(sampler="random"), "cohort.sampler = 'random'"),
+    (lambda m: m["cohort"].update(patients=0), "cohort.patients = 0"),
+    (lambda m: m["cohort"].update(sampler="saltelli", patients=2), "needs at least 3"),
+    (lambda m: m["arms"].update(bad={"scenario": "s99"}), "arms.bad: scenario = 's99'"),
+    (lambda m: m["arms"].update(bad={"preset": "high_cw", "lung": {"gamma": 2.0}}),
+     "arms.bad: parameter 'lung.gamma' = 2.0 is outside the allowed range"),
+    (lambda m: m["cohort"].update(max_hours=-1), "cohort.max_hours = -1"),
+])
+def test_bad_cohort_files_give_one_line_errors(change, needle) -> None:
+    m = mapping()
+    change(m)
+    with pytest.raises(ParameterError) as err:
+        spec_from_mapping(m, source="f.yaml")
+    assert needle in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_cli_bad_file_exit_2_one_line(tmp_path: Path) -> None:
+    m = mapping()
+    m["distributions"]["lung.d_f_cmh2o"] = {"type": "uniform", "low": 0.3, "high": 200.0}
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": m}}))
+    proc = subprocess.run([sys.executable, "-m", "preterm_lung_sim.cli.main", "cohort",
+                           str(path), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "lung.d_f_cmh2o.high" in lines[0] and "(0, 100]" in lines[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_distributions_respect_bounds_and_shape() -> None:
+    u = (np.arange(20000) + 0.5) / 20000
+    tri = Distribution.from_mapping("t", {"type": "triangular", "low": 1, "mode": 2, "high": 6})
+    x = tri.ppf(u)
+    assert x.min() >= 1 and x.max() <= 6
+    assert abs(x.mean() - 3.0) < 0.01  # (low + mode + high) / 3
+    norm = Distribution.from_mapping("n", {"type": "normal", "mean": 5, "sd": 1,
+                                           "low": 4, "high": 6})
+    x = norm.ppf(u)
+    assert x.min() >= 4 and x.max() <= 6 and abs(np.median(x) - 5) < 1e-3
+    logn = Distribution.from_mapping("l", {"type": "lognormal", "median": 2.0, "sigma": 0.5,
+                                           "low": 1.0, "high": 4.0})
+    x = logn.ppf(u)
+    assert x.min() >= 1 and x.max() <= 4
+    assert abs(np.median(x) - 2.0) < 1e-3  # bounds symmetric in log space
+    uni = Distribution.from_mapping("u", {"type": "uniform", "low": -1, "high": 3})
+    assert uni.ppf(np.array([0.0, 0.25, 1.0])).tolist() == [-1.0, 0.0, 3.0]
+
+
+def test_designs_are_deterministic_and_stratified() -> None:
+    spec = spec_from_mapping(mapping(sampler="lhs", patients=10))
+    a, b = design(spec), design(spec)
+    assert np.array_equal(a, b)
+    strata = np.floor(unit_design(spec)[:, 0] * 10).astype(int)
+    assert sorted(strata.tolist()) == list(range(10))  # one point per Latin stratum
+    other = spec_from_mapping(mapping(sampler="lhs", patients=10, seed=4))
+    assert not np.array_equal(design(other), a)
+    sob = spec_from_mapping(mapping(sampler="saltelli", patients=13))
+    assert sob.patients == 12 and sob.saltelli_base_samples == 4  # N (D + 2), D = 1
+    assert design(sob).shape == (12, 1)
+
+
+def test_kaplan_meier_with_censoring() -> None:
+    # failures at 1, 2 (two), censored at 3 and at the horizon 5, failure at 4.
+    t = np.array([1.0, 2.0, 2.0, 3.0, 4.0, 5.0])
+    failed = np.array([True, True, True, False, True, False])
+    times, surv = kaplan_meier(t, failed)
+    # 6 at risk: 1 fails at t=1 -> 5/6; 5 at risk, 2 fail at t=2 -> 5/6 * 3/5 = 1/2;
+    # one censored at 3 leaves 2 at risk; 1 fails at t=4 -> 1/2 * 1/2 = 1/4.
+    assert times.tolist() == [0.0, 1.0, 2.0, 4.0]
+    assert np.allclose(surv, [1.0, 5 / 6, 0.5, 0.25])
+    assert survival_quantile(times, surv, 0.5) == 2.0
+    assert survival_quantile(times, surv, 0.8) is None  # never reached: "> horizon"
+    # Common horizon only: KM is the plain fraction not yet failed.
+    t2 = np.array([1.0, 2.0, 9.0, 9.0])
+    _, s2 = kaplan_meier(t2, np.array([True, True, False, False]))
+    assert np.allclose(s2, [1.0, 0.75, 0.5])
+
+
+def test_inadmissible_patient_is_a_row_not_an_exception() -> None:
+    base = scenario_params(TABLE5["s3"])
+    row = runner.run_patient(base, {"volumes.rv_ml": 70.0}, 0.1)  # RV >= TLC = 63
+    assert row["status"] == "invalid"
+    assert "volumes.rv_ml" in row["message"] and "\n" not in row["message"]
+    assert math.isnan(row["ttf_s"]) and not row["failed"] and not row["censored"]
+
+
+def test_solver_failure_and_other_errors_are_rows(monkeypatch: pytest.MonkeyPatch) -> None:
+    base = scenario_params(TABLE5["s3"])
+
+    def solver_fails(self: object, max_hours: float) -> None:
+        raise SolverError("integrator stopped at t = 1.000 s: step size underflow")
+
+    monkeypatch.setattr(runner.Patient, "run", solver_fails)
+    row = runner.run_patient(base, {}, 0.1)
+    assert row["status"] == "solver_error" and "step size underflow" in row["message"]
+
+    def crashes(self: object, max_hours: float) -> None:
+        raise ZeroDivisionError("boom")
+
+    monkeypatch.setattr(runner.Patient, "run", crashes)
+    row = runner.run_patient(base, {}, 0.1)
+    assert row["status"] == "error" and row["message"] == "ZeroDivisionError: boom"
+
+
+def test_batch_rows_carry_ids_and_sampled_values() -> None:
+    spec = spec_from_mapping(mapping(patients=2, max_hours=0.01))
+    arm = spec.arms[0]
+    batch = runner.Batch(arm=arm.name, base=arm.base, max_hours=0.01,
+                         parameter_names=("chest_wall.d_w_cmh2o",), patient_ids=(0, 1),
+                         sample_indices=(0, 1), values=((0.45,), (0.55,)))
+    cols = runner.run_batch(batch)
+    frame = pd.DataFrame(cols)
+    assert frame["patient_id"].tolist() == [0, 1]
+    assert frame["chest_wall.d_w_cmh2o"].tolist() == [0.45, 0.55]
+    assert (frame["status"] == "ok").all() and frame["censored"].all()  # 36 s horizon
+    assert (frame["observed_s"] >= 36.0 - 1e-6).all()
+    assert (frame["breaths"] > 30).all() and frame["vt_start_ml"].gt(0).all()
