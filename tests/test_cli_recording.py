@@ -139,7 +139,7 @@ def test_analyze_truncated_copy(bags: dict[str, Path], ros_env: dict[str, str],
 
 
 @pytest.mark.parametrize("args,needle", [
-    (("--rate", "0"), "--rate must be > 0"),
+    (("--rate", "0"), "--rate must be a finite number > 0"),
     (("--topics", "/no_such_topic"), "topics not in"),
 ])
 def test_replay_bad_arguments(args: tuple[str, ...], needle: str, bags: dict[str, Path],

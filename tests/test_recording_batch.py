@@ -329,7 +329,7 @@ def test_disk_full_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     from preterm_lung_sim.recording.mcap_writer import McapFileWriter
 
     class Full:
-        f_bavail, f_frsize, f_blocks = 10, 4096, 1_000_000
+        f_bavail, f_frsize, f_blocks, f_flag = 10, 4096, 1_000_000, 0
 
     monkeypatch.setattr(batch_mod.os, "statvfs", lambda _p: Full())
     with pytest.raises(RecordingError, match="MB free"):

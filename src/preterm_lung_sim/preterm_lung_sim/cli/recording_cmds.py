@@ -5,11 +5,14 @@
     (:mod:`preterm_lung_sim.recording.analysis`); ``--plot`` writes the
     paper's Figs 2-5 as PNG, ``--csv`` the per-breath series.
 ``preterm-lung replay BAG [--rate X] [--loop] [--topics T ...] [--delay S]``
-    republish a bag like ``ros2 bag play`` (:mod:`preterm_lung_sim.nodes.replay_node`).
+    republish a bag like ``ros2 bag play`` (:mod:`preterm_lung_sim.recording.replay`).
 
-Unusable bags raise :class:`BagError` (one line on stderr, exit 2, see
-``cli/main.py``).  A truncated bag is analysed as far as it goes; the output
-says so and the exit code stays 0.
+Exit codes of ``analyze``: 0 analysed (warnings, e.g. a truncated bag or
+skipped foreign topics, on stderr); 3 analysed, but a corrupt chunk was lost
+before the first failed breath (or no failure was seen), so the TTF is
+uncertain (the report gives the interval it may lie in); 2 nothing usable
+(:class:`BagError`: one line on stderr, see ``cli/main.py``); 141 the output
+pipe was closed (``analyze BAG | head``), quietly.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -44,25 +48,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         description="Republish the recorded topics with their recorded QoS and timing scaled "
         "by --rate, publishing /clock from the recording.",
     )
-    r.add_argument("bag", help="bag directory or .mcap file")
-    r.add_argument("--rate", type=float, default=1.0, help="playback rate factor (default 1)")
-    r.add_argument("--loop", action="store_true", help="replay until interrupted")
-    r.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
-    r.add_argument(
-        "--delay",
-        type=float,
-        default=0.5,
-        metavar="S",
-        help="wall seconds to wait for subscribers before the first message (default 0.5)",
-    )
-    r.add_argument(
-        "--wait-for-subscribers",
-        type=int,
-        default=0,
-        metavar="N",
-        help="before playing, wait (up to 30 s) until N subscriptions are matched "
-        "(summed over the replayed topics); --delay still applies after that",
-    )
+    from preterm_lung_sim.recording.replay import add_arguments
+
+    add_arguments(r)
     r.set_defaults(func=cmd_replay)
 
 
@@ -76,7 +64,9 @@ def _text_report(data: dict[str, Any]) -> str:
     lines = [f"bag: {data['bag']}"]
     if data["truncated"]:
         why = f" ({data['problem']})" if data.get("problem") else ""
-        lines.append(f"truncated: yes{why}; every complete chunk was analysed")
+        lines.append(f"truncated: yes{why}; every readable chunk was analysed")
+    for gap in data.get("lost_spans", []):
+        lines.append("lost: " + _span_text(gap))
     run = data["metadata"].get("run", {})
     scenario = data["metadata"].get("scenario", {})
     name = scenario.get("name") if isinstance(scenario, dict) else None
@@ -87,8 +77,7 @@ def _text_report(data: dict[str, Any]) -> str:
     lines += [
         f"breaths: {data['breaths']} (from {data['source']} messages)",
         f"simulated: {data['simulated_hours']:.4f} h",
-        "time to failure: "
-        + ("not reached" if data["ttf_hours"] is None else f"{data['ttf_hours']:.4f} h"),
+        "time to failure: " + _ttf_text(data),
         f"V_T first/last: {_fmt(s['first_tidal_volume_ml'])} / "
         f"{_fmt(s['last_tidal_volume_ml'])} ml",
         f"EELV first/last: {_fmt(s['first_eelv_ml'])} / {_fmt(s['last_eelv_ml'])} ml",
@@ -101,6 +90,29 @@ def _text_report(data: dict[str, Any]) -> str:
     if len(events) > 50:
         lines.append(f"  ... {len(events) - 50} more (see --json)")
     return "\n".join(lines)
+
+
+def _span_text(gap: dict[str, Any]) -> str:
+    a, b = gap["start_s"], gap["end_s"]
+    start = "start" if a is None else f"{a:.2f} s ({a / 3600.0:.4f} h)"
+    end = "end" if b is None else f"{b:.2f} s ({b / 3600.0:.4f} h)"
+    return f"simulated {start} to {end} (corrupt chunk at byte {gap['offset']}: {gap['reason']})"
+
+
+def _ttf_text(data: dict[str, Any]) -> str:
+    ttf = data["ttf_hours"]
+    text = "not reached" if ttf is None else f"{ttf:.4f} h"
+    if ttf is None and data.get("ttf_uncertain"):
+        text = "not seen"
+    if data.get("ttf_uncertain"):
+        lo, hi = data["ttf_bounds_hours"]
+        upper = f"{hi:.4f} h" if hi is not None else "the end of the bag or later"
+        text += f" - UNCERTAIN: data lost before it; the true TTF lies between {lo:.4f} h and "
+        text += upper
+        recorded = data["metadata"].get("result", {}).get("ttf_hours")
+        if isinstance(recorded, (int, float)):
+            text += f" (the recorder's own result record says {recorded:.4f} h)"
+    return text
 
 
 def _write_csv(result: Any, path: str) -> None:
@@ -135,17 +147,45 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     if args.csv:
         _write_csv(result, args.csv)
         data["csv"] = args.csv
-    if args.json:
-        print(json.dumps(data, indent=2, sort_keys=False, default=_json_default))
-    else:
-        print(_text_report(data))
-        for p in data.get("plots", []):
-            print(f"plot: {p}")
-        if args.csv:
-            print(f"series: {args.csv}")
+    try:
+        if args.json:
+            print(json.dumps(data, indent=2, sort_keys=False, default=_json_default))
+        else:
+            print(_text_report(data))
+            for p in data.get("plots", []):
+                print(f"plot: {p}")
+            if args.csv:
+                print(f"series: {args.csv}")
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return _closed_pipe()
+    warn = "preterm-lung analyze: warning:"
     if result.truncated:
-        print(f"preterm-lung analyze: warning: {args.bag} is truncated", file=sys.stderr)
+        print(f"{warn} {args.bag} is truncated", file=sys.stderr)
+    for gap in data["lost_spans"]:
+        print(f"{warn} lost {_span_text(gap)}", file=sys.stderr)
+    for text in result.warnings:
+        print(f"{warn} {text}", file=sys.stderr)
+    if result.ttf_uncertain:
+        print(f"{warn} time to failure uncertain: {_ttf_text(data)}", file=sys.stderr)
+        return EXIT_UNCERTAIN
     return 0
+
+
+#: ``analyze`` exit code when corrupt chunks make the TTF uncertain.
+EXIT_UNCERTAIN = 3
+#: Exit code after the reader of stdout went away (128 + SIGPIPE, as coreutils).
+EXIT_CLOSED_PIPE = 141
+
+
+def _closed_pipe() -> int:
+    """stdout's reader is gone (``| head``): stop quietly, no traceback at interpreter exit."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return EXIT_CLOSED_PIPE
 
 
 def _json_default(value: Any) -> Any:
@@ -159,25 +199,23 @@ def _json_default(value: Any) -> Any:
 # ------------------------------------------------------------------- replay
 def cmd_replay(args: argparse.Namespace) -> int:
     """``preterm-lung replay``."""
-    from preterm_lung_sim.recording.bag_reader import open_bag
+    from preterm_lung_sim.recording.replay import (
+        ReplayArgumentError,
+        gaps_summary,
+        run_from_arguments,
+    )
 
-    if not args.rate > 0:
-        raise CliError(f"--rate must be > 0, got {args.rate:g}")
-    if args.delay < 0:
-        raise CliError(f"--delay must be >= 0, got {args.delay:g}")
-    open_bag(args.bag)  # a bad bag is a one-line error before ROS starts
+    def warn(text: str) -> None:
+        print(f"preterm-lung replay: warning: {text}", file=sys.stderr, flush=True)
+
     try:
-        from preterm_lung_sim.nodes.replay_node import replay
+        count, gaps = run_from_arguments(args, warn=warn)
+    except ReplayArgumentError as exc:
+        raise CliError(str(exc)) from None
     except ImportError as exc:
         raise CliError(f"replay needs ROS 2 (rclpy): {exc}") from None
-    topics = ["/" + t.lstrip("/") for t in args.topics] if args.topics else None
-    count = replay(
-        args.bag,
-        rate=args.rate,
-        loop=args.loop,
-        topics=topics,
-        delay_s=args.delay,
-        wait_for_subscribers=args.wait_for_subscribers,
-    )
-    print(f"replayed {count} messages from {args.bag}")
+    try:
+        print(f"replayed {count} messages from {args.bag}{gaps_summary(gaps)}")
+    except BrokenPipeError:
+        return _closed_pipe()
     return 0

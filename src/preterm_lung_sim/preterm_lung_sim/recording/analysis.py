@@ -5,6 +5,14 @@
 or recomputed from the ``/state`` waveform when no breath messages were
 recorded), the time to failure (TTF), CPAP / larynx events and a few state
 waveform excerpts used by :mod:`.plots`.
+
+Only topics that are the patient's are analysed: the recorded schema name
+and its field layout must match this version's message definitions
+(:mod:`.definitions`); anything else is skipped with a warning naming it, and
+a bag with nothing analysable raises :class:`~.bag_reader.BagError`.
+Corrupt chunks skipped by the reader are reported as lost spans; when one
+lies before the first failed breath (or the failure is not seen at all) the
+TTF is flagged uncertain, with the interval the true TTF may lie in.
 """
 
 from __future__ import annotations
@@ -17,8 +25,16 @@ from typing import Any
 
 import numpy as np
 
-from .bag_reader import Bag, ChunkView, open_bag
-from .cdr import decode_records, layout_from_schema
+from .bag_reader import Bag, BagError, ChunkView, Gap, open_bag
+from .cdr import Layout, decode_records, layout, layout_from_schema
+from .definitions import (
+    BREATH_METRICS,
+    FLOAT64,
+    RESPIRATORY_STATE,
+    TOPIC_TYPES,
+    DefinitionError,
+    normalize_type,
+)
 
 FAILURE_LOSS = 0.9
 N_WAVE_BREATHS = 5
@@ -84,6 +100,14 @@ class AnalysisResult:
     waveforms_first: dict[str, np.ndarray] = field(default_factory=dict)
     waveforms_last: dict[str, np.ndarray] = field(default_factory=dict)
     problem: str | None = None
+    #: corrupt chunks the reader skipped (lost simulated spans)
+    gaps: list[Gap] = field(default_factory=list)
+    #: True when a lost span lies before the first failed breath (or no failure was seen)
+    ttf_uncertain: bool = False
+    #: (earliest, latest) hours the true TTF may be at, when uncertain (latest None: unknown)
+    ttf_bounds_hours: tuple[float | None, float | None] | None = None
+    #: what was skipped and why (foreign topics, definitions that differ)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def breaths(self) -> int:
@@ -114,6 +138,10 @@ class AnalysisResult:
             "breaths": self.breaths,
             "simulated_hours": self.simulated_hours,
             "ttf_hours": self.ttf_hours,
+            "ttf_uncertain": self.ttf_uncertain,
+            "ttf_bounds_hours": list(self.ttf_bounds_hours) if self.ttf_bounds_hours else None,
+            "lost_spans": [g.to_dict() for g in self.gaps],
+            "warnings": list(self.warnings),
             "events": [e.to_dict() for e in self.events],
             "series_summary": self.summary(),
             "metadata": _json_metadata(self.metadata),
@@ -459,10 +487,20 @@ def _ttf_hours(series: dict[str, np.ndarray]) -> float | None:
 def analyze_bag(path: str | Path, bag: Bag | None = None) -> AnalysisResult:
     """Analyse a bag directory / .mcap file (see module docstring)."""
     bag = bag or open_bag(path)
-    topics = bag.topics
-    state_topic = _find(topics, "/state")
-    breath_topic = _find(topics, "/breath")
-    command_topics = {_find(topics, t): k for t, k in EVENT_TOPICS.items() if _find(topics, t)}
+    warnings: list[str] = []
+    state_topic = _usable(bag, "/state", STATE_COLUMNS, warnings)
+    breath_topic = _usable(bag, "/breath", BREATH_COLUMNS, warnings)
+    command_topics: dict[str, str] = {}
+    for name, kind in EVENT_TOPICS.items():
+        found = _usable(bag, name, ("data",), warnings)
+        if found:
+            command_topics[found] = kind
+    foreign = _foreign_topics(bag)
+    if foreign:
+        warnings.append(f"ignored topics that are not the patient's: {_list(foreign)}")
+    if state_topic is None and breath_topic is None:
+        reasons = "; ".join(warnings) if warnings else "no /state or /breath topic"
+        raise BagError(f"nothing to analyse in {path}: {reasons}")
     readers: dict[str, _Columns] = {}
     if breath_topic:
         readers[breath_topic] = _Columns(bag, breath_topic, BREATH_COLUMNS)
@@ -511,19 +549,153 @@ def analyze_bag(path: str | Path, bag: Bag | None = None) -> AnalysisResult:
         events = _series_events(series)
     first, last = waves.result()
     span = (t_max - t_min) * 1e-9 / 3600.0 if t_min is not None else 0.0
+    ttf = _ttf_hours(series)
+    uncertain, bounds = _ttf_uncertainty(series, bag.gaps, sticky=source == "breath")
     return AnalysisResult(
         bag=str(path),
         truncated=bag.truncated,
         source=source,
         series=series,
         events=events,
-        ttf_hours=_ttf_hours(series),
+        ttf_hours=ttf,
         simulated_hours=float(span),
         metadata=bag.metadata,
         waveforms_first=first,
         waveforms_last=last,
         problem=bag.problem,
+        gaps=list(bag.gaps),
+        ttf_uncertain=uncertain,
+        ttf_bounds_hours=bounds,
+        warnings=warnings,
     )
+
+
+def _ttf_uncertainty(
+    series: dict[str, np.ndarray], gaps: list[Gap], sticky: bool
+) -> tuple[bool, tuple[float | None, float | None] | None]:
+    """Is the TTF uncertain because of lost spans, and between which hours can it be?
+
+    The TTF is the end of the first failed breath.  A recorded ``failed`` flag
+    is sticky (``BreathMetrics.failed`` stays true once the criterion is met),
+    so a lost span only hides the failure when the first breath read after it
+    is already failed, or when nothing readable follows it and no failure was
+    seen before it.  Without that guarantee (``sticky`` False: breaths
+    recomputed from ``/state``), any lost span before the first failed breath,
+    or any lost span at all when none failed, makes the TTF uncertain.
+    Returns (uncertain, (earliest, latest) hours; latest None = not bounded).
+    """
+    if not gaps:
+        return False, None
+    t_end = np.asarray(series.get("t_end_s", np.empty(0)), dtype=float)
+    failed = np.asarray(series.get("failed", np.empty(0)), dtype=float) > 0.5
+    hits = np.flatnonzero(failed)
+    ttf_s = float(t_end[hits[0]]) if len(hits) else None
+    lower: float | None = None
+    for gap in gaps:
+        g_start = 0.0 if gap.start_ns is None else gap.start_ns * 1e-9
+        g_end = np.inf if gap.end_ns is None else gap.end_ns * 1e-9
+        if ttf_s is not None and g_start >= ttf_s:
+            continue  # after the failure: it cannot hide an earlier one
+        after = np.flatnonzero(t_end > g_end)
+        if sticky and ttf_s is not None and len(after) and not failed[after[0]]:
+            continue  # a breath after the gap is not failed yet: the failure is later
+        if sticky and ttf_s is None and len(after):
+            continue  # the breaths after it are not failed: no failure was hidden
+        before = t_end[t_end <= g_start]
+        bound = float(before[-1]) if len(before) else g_start
+        lower = bound if lower is None else min(lower, bound)
+    if lower is None:
+        return False, None
+    return True, (lower / 3600.0, None if ttf_s is None else ttf_s / 3600.0)
+
+
+#: Recorded type of each topic the analysis reads (by the name's last component).
+ANALYSED_TYPES = {
+    "/state": RESPIRATORY_STATE,
+    "/breath": BREATH_METRICS,
+    "/cpap_pressure": FLOAT64,
+    "/larynx_resistance": FLOAT64,
+}
+
+
+def _list(items: list[str], limit: int = 8) -> str:
+    more = f", ... ({len(items) - limit} more)" if len(items) > limit else ""
+    return ", ".join(items[:limit]) + more
+
+
+def _definition_problem(
+    bag: Bag, topic: str, expected: str, needed: tuple[str, ...]
+) -> tuple[str | None, str | None]:
+    """(reason to skip ``topic``, warning) from its recorded schema vs our definition."""
+    schema = bag.schema_of(topic)
+    if schema is None:
+        return f"{topic} has no schema", None
+    try:
+        name = normalize_type(schema.name)
+    except DefinitionError:
+        name = schema.name
+    if name != expected:
+        return f"{topic} has type {schema.name or '(none)'}, expected {expected}", None
+    text = schema.data.decode("utf-8", errors="replace")
+    theirs = layout_from_schema(schema.name, text)
+    if theirs is None:
+        return f"{topic}: its {expected} definition is not the patient's (unparsable)", None
+    try:
+        ours: Layout | None = layout(expected)
+    except DefinitionError:
+        ours = None
+    have = {n: f for n, f, _ in theirs.fields}
+    want = {n: f for n, f, _ in ours.fields} if ours else {}
+    missing = [n for n in needed if n not in have]
+    retyped = [n for n in needed if n in have and n in want and have[n] != want[n]]
+    if missing or retyped:
+        parts = []
+        if missing:
+            parts.append(f"missing {_list(missing, 5)}")
+        if retyped:
+            parts.append(f"other types for {_list(retyped, 5)}")
+        return f"{topic}: its {expected} definition differs from ours ({'; '.join(parts)})", None
+    if ours is not None and [(n, f) for n, f, _ in theirs.fields] != [
+        (n, f) for n, f, _ in ours.fields
+    ]:
+        return None, (
+            f"{topic}: its {expected} definition differs from this version's; "
+            "read by field name"
+        )
+    return None, None
+
+
+def _usable(bag: Bag, name: str, needed: tuple[str, ...], warnings: list[str]) -> str | None:
+    """The recorded topic ``name`` (or ``.../name``) whose schema is ours; warn about others."""
+    expected = ANALYSED_TYPES[name]
+    candidates = [t for t in sorted(bag.topics) if t == name or t.endswith(name)]
+    candidates.sort(key=lambda t: t != name)
+    reasons: list[str] = []
+    for topic in candidates:
+        reason, warning = _definition_problem(bag, topic, expected, needed)
+        if reason is None:
+            if warning:
+                warnings.append(warning)
+            return topic
+        reasons.append(reason)
+    if reasons:
+        warnings.append(f"skipped {'; '.join(reasons)}")
+    return None
+
+
+def _foreign_topics(bag: Bag) -> list[str]:
+    """Topics that are not one of the patient's (by name and type), as ``topic (type)``."""
+    out = []
+    for topic, msgtype in sorted(bag.topics.items()):
+        base = "/" + topic.rsplit("/", 1)[-1]
+        try:
+            full = normalize_type(msgtype)
+        except DefinitionError:
+            full = msgtype
+        known = TOPIC_TYPES.get(base) == full or full.startswith("preterm_lung_msgs/")
+        if not known and base not in ANALYSED_TYPES:
+            out.append(f"{topic} ({msgtype})")
+    return out
 
 
 def _find(topics: dict[str, str], name: str) -> str | None:

@@ -3,8 +3,14 @@
 ``open_bag(path)`` accepts a bag directory or an ``.mcap`` file.  Complete
 files are described from their summary section; files without a usable
 summary/footer (e.g. the recorder was killed) are scanned record by record
-and everything up to the first incomplete or corrupt record is recovered
+and everything up to the first incomplete record is recovered
 (``Bag.truncated`` is then ``True``).
+
+A corrupt chunk (CRC mismatch, undecodable compressed data, broken record
+framing) does not end the bag: it is skipped, the chunks after it are read
+(found through the summary's chunk index, or by a forward scan for the next
+valid chunk record), and the lost span is recorded in ``Bag.gaps``
+(simulated time = log time) as it is met; ``Bag.on_gap`` is called for each.
 """
 
 from __future__ import annotations
@@ -19,12 +25,12 @@ from typing import Any, BinaryIO
 
 import numpy as np
 import yaml
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, ChunkIndex, Header, Metadata, Schema
-from mcap.stream_reader import get_chunk_data_stream
+from mcap.records import Channel, ChunkIndex, Header, Metadata, Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap_ros2.decoder import DecoderFactory
 
@@ -38,6 +44,57 @@ _MSG_DATA = 9 + 22  # record header + channel/sequence/log/publish
 
 class BagError(RuntimeError):
     """A bag cannot be opened or read (one-line, user-facing message)."""
+
+
+@dataclass
+class Gap:
+    """A corrupt chunk that was skipped: messages with log times in [start_ns, end_ns] are lost.
+
+    ``exact``: the bounds are the chunk's own first/last message times (from the
+    chunk index or its intact header); otherwise they are the last message time
+    read before it and the first one read after it (``None`` if unknown, e.g. no
+    message before the gap / nothing readable after it).
+    """
+
+    offset: int
+    start_ns: int | None
+    end_ns: int | None
+    reason: str
+    exact: bool = True
+
+    @property
+    def start_s(self) -> float | None:
+        """Start of the lost span in simulated seconds."""
+        return None if self.start_ns is None else self.start_ns * 1e-9
+
+    @property
+    def end_s(self) -> float | None:
+        """End of the lost span in simulated seconds."""
+        return None if self.end_ns is None else self.end_ns * 1e-9
+
+    def describe(self) -> str:
+        """``simulated 1080.00-1140.00 s (0.3000-0.3167 h) lost (corrupt chunk at byte N: ...)``."""
+
+        def fmt(ns: int | None, end: bool) -> str:
+            return ("end" if end else "start") if ns is None else f"{ns * 1e-9:.2f}"
+
+        hours = ""
+        if self.start_ns is not None and self.end_ns is not None:
+            hours = f" ({self.start_ns / 3.6e12:.4f}-{self.end_ns / 3.6e12:.4f} h)"
+        return (
+            f"simulated {fmt(self.start_ns, False)}-{fmt(self.end_ns, True)} s{hours} lost "
+            f"(corrupt chunk at byte {self.offset}: {self.reason})"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form (seconds)."""
+        return {
+            "offset": self.offset,
+            "start_s": self.start_s,
+            "end_s": self.end_s,
+            "exact": self.exact,
+            "reason": self.reason,
+        }
 
 
 @dataclass
@@ -73,27 +130,40 @@ class _Truncated(Exception):
     """Internal: the stream ends (or breaks) inside a record."""
 
 
+class _CorruptChunk(Exception):
+    """Internal: a chunk record is framed correctly but its data is not (CRC, compression)."""
+
+
+_OPCODES = frozenset(int(o) for o in Opcode)
+_COMPRESSIONS = (b"zstd", b"lz4", b"")
+_RESYNC_BLOCK = 1 << 22
+
+
+def _chunk_frame(body_head: bytes, length: int) -> tuple[int, int] | None:
+    """(start, end) log times if ``body_head`` starts a well-formed chunk body of ``length``.
+
+    Checks the framing only: a known compression name and a records length that
+    accounts exactly for the record length.  ``body_head`` needs 40 + 4 bytes.
+    """
+    if len(body_head) < _CHUNK_FIXED.size:
+        return None
+    start, end, _size, _crc, clen = _CHUNK_FIXED.unpack_from(body_head, 0)
+    if clen > 4 or len(body_head) < _CHUNK_FIXED.size + clen + 8:
+        return None
+    comp = body_head[_CHUNK_FIXED.size : _CHUNK_FIXED.size + clen]
+    if comp not in _COMPRESSIONS:
+        return None
+    (dlen,) = struct.unpack_from("<Q", body_head, _CHUNK_FIXED.size + clen)
+    if _CHUNK_FIXED.size + clen + 8 + dlen != length or start > end:
+        return None
+    return start, end
+
+
 def _read_exact(fp: BinaryIO, size: int) -> bytes:
     data = fp.read(size)
     if len(data) != size:
         raise _Truncated()
     return data
-
-
-def _records(fp: BinaryIO) -> Iterator[tuple[int, bytes]]:
-    """Yield ``(opcode, body)`` of top-level records after the leading magic."""
-    while True:
-        head = fp.read(9)
-        if len(head) == 0:
-            raise _Truncated()
-        if len(head) != 9:
-            raise _Truncated()
-        opcode, length = struct.unpack("<BQ", head)
-        if length > _MAX_RECORD:
-            raise _Truncated()
-        yield opcode, _read_exact(fp, length)
-        if opcode == Opcode.FOOTER:
-            return
 
 
 def _parse(cls: Any, body: bytes, *extra: Any) -> Any:
@@ -106,7 +176,7 @@ def _chunk_payload(body: bytes) -> bytes:
         raise _Truncated()
     _start, _end, size, crc, clen = _CHUNK_FIXED.unpack_from(body, 0)
     pos = _CHUNK_FIXED.size
-    compression = body[pos : pos + clen].decode()
+    compression = body[pos : pos + clen].decode("ascii", errors="replace")
     pos += clen
     (dlen,) = struct.unpack_from("<Q", body, pos)
     pos += 8
@@ -116,24 +186,23 @@ def _chunk_payload(body: bytes) -> bytes:
     if compression == "":
         data = bytes(raw)
     elif compression in ("zstd", "lz4"):
-        stream, n = get_chunk_data_stream(
-            Chunk(
-                compression=compression,
-                data=raw,
-                message_end_time=0,
-                message_start_time=0,
-                uncompressed_crc=0,
-                uncompressed_size=size,
-            ),
-            validate_crc=False,
-        )
-        data = stream.read(n) if n else b""
+        if size > _MAX_RECORD:
+            raise _CorruptChunk(f"implausible uncompressed size {size}")
+        try:
+            if compression == "zstd":
+                data = zstandard.decompress(raw, max_output_size=size)
+            else:
+                import lz4.frame
+
+                data = lz4.frame.decompress(raw)
+        except Exception as exc:  # noqa: BLE001  (zstd / lz4 errors on corrupt data)
+            raise _CorruptChunk(f"{compression} decompression failed ({exc})") from None
     else:
-        raise BagError(f"unsupported chunk compression {compression!r}")
+        raise _CorruptChunk(f"unknown chunk compression {compression!r}")
     if len(data) != size:
-        raise _Truncated()
+        raise _CorruptChunk(f"decompressed size {len(data)}, expected {size}")
     if crc and zlib.crc32(data) != crc:
-        raise _Truncated()
+        raise _CorruptChunk("CRC mismatch")
     return data
 
 
@@ -216,6 +285,40 @@ def _file_order(index: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
     return out
 
 
+def _next_chunk(fp: BinaryIO, start: int, file_size: int) -> int | None:
+    """Offset of the next valid chunk record at or after ``start`` (forward scan), or None.
+
+    A candidate must be framed as a chunk (:func:`_chunk_frame`) and its data
+    must decompress with a matching size and CRC, so a stray 0x06 byte inside
+    compressed data is not mistaken for one.
+    """
+    pos = start
+    while pos < file_size:
+        fp.seek(pos)
+        block = fp.read(_RESYNC_BLOCK + 64)
+        if not block:
+            return None
+        i = block.find(bytes([Opcode.CHUNK]))
+        while 0 <= i < min(len(block), _RESYNC_BLOCK):
+            q = pos + i
+            head = block[i : i + 9 + 64]
+            if len(head) < 9 + 64:
+                fp.seek(q)
+                head = fp.read(9 + 64)
+            if len(head) >= 9 + _CHUNK_FIXED.size:
+                (length,) = struct.unpack_from("<Q", head, 1)
+                if q + 9 + length <= file_size and _chunk_frame(head[9:], length) is not None:
+                    fp.seek(q + 9)
+                    try:
+                        _chunk_payload(fp.read(length))
+                        return q
+                    except (_CorruptChunk, _Truncated, struct.error, ValueError):
+                        pass
+            i = block.find(bytes([Opcode.CHUNK]), i + 1)
+        pos += _RESYNC_BLOCK
+    return None
+
+
 class Bag:
     """An opened bag.  Use :func:`open_bag` to create one."""
 
@@ -224,6 +327,10 @@ class Bag:
         self.bag_dir = bag_dir
         self.truncated = False
         self.problem: str | None = None
+        #: corrupt chunks skipped so far (filled while iterating; see :class:`Gap`)
+        self.gaps: list[Gap] = []
+        #: called with each :class:`Gap` when iteration meets it (e.g. replay's warning)
+        self.on_gap: Callable[[Gap], None] | None = None
         self.profile = ""
         self.library = ""
         self._schemas: dict[int, Schema] = {}
@@ -289,74 +396,165 @@ class Bag:
         self.message_count, self.start_ns, self.end_ns = count, start, end
 
     # ---------------------------------------------------------- iteration
+    def _add_gap(self, gap: Gap, report: bool = True) -> Gap:
+        """Record a skipped chunk (once per file offset); report it to ``on_gap``."""
+        known = next((g for g in self.gaps if g.offset == gap.offset), None)
+        if known is None:
+            self.gaps.append(gap)
+            self.gaps.sort(key=lambda g: g.offset)
+            known = gap
+        elif known.end_ns is None and gap.end_ns is not None:
+            known.end_ns = gap.end_ns
+        if report and self.on_gap is not None:
+            self.on_gap(known)
+        return known
+
     def _scan_chunks(
         self, fp: BinaryIO, scan: _Scan, wanted: set[int] | None
     ) -> Iterator[ChunkView]:
-        """Sequential pass: yield every complete chunk (and loose message) in file order."""
+        """Sequential pass: yield every readable chunk (and loose message) in file order.
+
+        A corrupt chunk is skipped (a :class:`Gap`); after a record whose
+        framing is broken the scan resynchronises at the next valid chunk
+        record; the file counts as truncated only when nothing valid follows.
+        """
         if fp.read(8) != MAGIC:
             raise BagError(f"not an MCAP file: {self.path}")
-        pending: list[Any] = []  # [chunk data, {channel: rows}] awaiting its message indexes
+        fp.seek(0, io.SEEK_END)
+        file_size = fp.tell()
+        pending: list[Any] = []  # [chunk data, {channel: rows}, offset] awaiting its indexes
+        last_ns: list[int | None] = [None]
+        open_gaps: list[Gap] = []  # lost spans whose end is the next message read
+
+        def track(index: dict[int, np.ndarray]) -> None:
+            times = [rows[:, 0] for rows in index.values() if len(rows)]
+            if not times:
+                return
+            lo = min(int(t.min()) for t in times)
+            hi = max(int(t.max()) for t in times)
+            for gap in open_gaps:
+                self._add_gap(Gap(gap.offset, gap.start_ns, lo, gap.reason, exact=False))
+            open_gaps.clear()
+            last_ns[0] = hi if last_ns[0] is None else max(last_ns[0], hi)
+
+        def lost(offset: int, reason: str, frame: tuple[int, int] | None = None) -> None:
+            if frame is not None and (last_ns[0] is None or frame[0] >= last_ns[0]):
+                self._add_gap(Gap(offset, frame[0], frame[1], reason, exact=True))
+            else:
+                open_gaps.append(Gap(offset, last_ns[0], None, reason, exact=False))
 
         def finish_pending(indexes_complete: bool) -> Iterator[ChunkView]:
             if not pending:
                 return
-            data, index = pending
+            data, index, offset = pending
             pending.clear()
-            if not (indexes_complete and index and _check_index(data, index)):
-                index, other = _scan_chunk(data)
-            else:
-                other = _index_gaps(data, index) if wanted is None else []
+            try:
+                if not (indexes_complete and index and _check_index(data, index)):
+                    index, other = _scan_chunk(data)
+                else:
+                    other = _index_gaps(data, index) if wanted is None else []
+            except _Truncated:  # a chunk without CRC whose records do not parse
+                lost(offset, "corrupt records")
+                return
             for opcode, body in other:
                 self._plain_record(opcode, body, scan)
+            track(index)
             keep = {c: r for c, r in index.items() if wanted is None or c in wanted}
             yield ChunkView(data, _file_order(keep))
 
-        try:
-            for opcode, body in _records(fp):
+        pos = 8
+        while True:
+            fp.seek(pos)
+            head = fp.read(9)
+            broken: str | None = None
+            if len(head) < 9:
+                broken = "end of file inside a record header" if head else ""
+            else:
+                opcode, length = struct.unpack("<BQ", head)
+                if opcode not in _OPCODES:
+                    broken = f"unknown record opcode 0x{opcode:02x}"
+                elif pos + 9 + length > file_size:
+                    broken = "record runs past the end of the file"
+            if broken is None:
+                body = fp.read(length)
                 if opcode == Opcode.MESSAGE_INDEX and pending:
-                    channel_id, rows = _message_index(body)
-                    pending[1][channel_id] = rows
+                    try:
+                        channel_id, rows = _message_index(body)
+                        pending[1][channel_id] = rows
+                    except (_Truncated, struct.error, ValueError):
+                        pending[1].clear()  # re-indexed by a scan of the chunk
+                    pos += 9 + length
                     continue
                 yield from finish_pending(True)
-                if opcode == Opcode.FOOTER:
-                    scan.footer = True
-                    return
-                if opcode == Opcode.HEADER:
-                    scan.header = _parse(Header, body)
-                elif scan.header is None:
-                    raise BagError(f"corrupt MCAP header: {self.path}")
-                elif opcode == Opcode.CHUNK:
-                    pending[:] = [_chunk_payload(body), {}]
-                elif opcode == Opcode.METADATA:
-                    meta: Metadata = _parse(Metadata, body)
-                    scan.metadata[meta.name] = dict(meta.metadata)
-                elif opcode == Opcode.MESSAGE and len(body) >= 22:
-                    record = struct.pack("<BQ", opcode, len(body)) + body
-                    channel_id, _seq, log_time = struct.unpack_from("<HIQ", body, 0)
-                    if wanted is None or channel_id in wanted:
-                        rows = np.array([[log_time, 0]], dtype=np.int64)
-                        yield ChunkView(record, {channel_id: rows})
-                elif opcode == Opcode.DATA_END:
-                    scan.footer = True  # the data section is complete
-                    return
-                else:
-                    self._plain_record(opcode, body, scan)
-            yield from finish_pending(True)
-        except BagError:
-            raise
-        except (_Truncated, McapError, struct.error, ValueError, UnicodeDecodeError, zlib.error):
-            yield from self._after_break(finish_pending, scan)
-        except Exception as exc:  # noqa: BLE001  (zstd errors etc. from broken data)
-            yield from self._after_break(finish_pending, scan, exc)
+                broken = yield from self._scan_record(opcode, body, pos, scan, wanted, pending,
+                                                      lost, track)
+                if broken is None:
+                    if opcode in (Opcode.FOOTER, Opcode.DATA_END):
+                        scan.footer = True  # the data section is complete
+                        break
+                    pos += 9 + length
+                    continue
+            # the record at ``pos`` is broken or incomplete
+            yield from self._finish_after_break(finish_pending)
+            if scan.header is None:
+                extra = f" ({broken})" if broken else ""
+                raise BagError(f"corrupt MCAP header: {self.path}{extra}")
+            nxt = _next_chunk(fp, pos + 1, file_size) if broken else None
+            if nxt is None:
+                scan.truncated = True
+                break
+            lost(pos, broken)
+            pos = nxt
+        yield from self._finish_after_break(finish_pending)
+        for gap in open_gaps:  # nothing readable after it
+            self._add_gap(gap)
 
-    def _after_break(
-        self, finish_pending: Any, scan: _Scan, exc: Exception | None = None
+    def _scan_record(
+        self,
+        opcode: int,
+        body: bytes,
+        pos: int,
+        scan: _Scan,
+        wanted: set[int] | None,
+        pending: list[Any],
+        lost: Callable[..., None],
+        track: Callable[[dict[int, np.ndarray]], None],
     ) -> Iterator[ChunkView]:
-        """The file broke off: keep the last complete chunk (re-indexed), mark truncated."""
-        scan.truncated = True
-        if scan.header is None:
-            extra = f" ({exc})" if exc else ""
-            raise BagError(f"corrupt MCAP header: {self.path}{extra}") from None
+        """Handle one top-level record; return (as the generator's value) why it is broken."""
+        try:
+            if opcode == Opcode.HEADER:
+                scan.header = _parse(Header, body)
+            elif scan.header is None:
+                return "the file does not start with a header record"
+            elif opcode == Opcode.CHUNK:
+                frame = _chunk_frame(body[:64], len(body))
+                if frame is None:
+                    return "malformed chunk record"
+                try:
+                    pending[:] = [_chunk_payload(body), {}, pos]
+                except _CorruptChunk as exc:
+                    lost(pos, str(exc), frame)
+            elif opcode == Opcode.METADATA:
+                meta: Metadata = _parse(Metadata, body)
+                scan.metadata[meta.name] = dict(meta.metadata)
+            elif opcode == Opcode.MESSAGE:
+                if len(body) < 22:
+                    return "malformed message record"
+                record = struct.pack("<BQ", opcode, len(body)) + body
+                channel_id, _seq, log_time = struct.unpack_from("<HIQ", body, 0)
+                rows = np.array([[log_time, 0]], dtype=np.int64)
+                track({channel_id: rows})
+                if wanted is None or channel_id in wanted:
+                    yield ChunkView(record, {channel_id: rows})
+            elif opcode not in (Opcode.FOOTER, Opcode.DATA_END):
+                self._plain_record(opcode, body, scan)
+        except (_Truncated, McapError, struct.error, ValueError, UnicodeDecodeError) as exc:
+            return f"malformed {Opcode(opcode).name.lower()} record ({exc or 'bad data'})"
+        return None
+
+    @staticmethod
+    def _finish_after_break(finish_pending: Any) -> Iterator[ChunkView]:
+        """The last complete chunk before a break, re-indexed (its indexes may be partial)."""
         try:
             yield from finish_pending(False)
         except (_Truncated, struct.error, ValueError):
@@ -372,36 +570,55 @@ class Bag:
             scan.channels[channel.id] = channel
 
     def _indexed_chunks(self, fp: BinaryIO, wanted: set[int] | None) -> Iterator[ChunkView]:
-        """Complete file: chunks via the summary's chunk indexes (+ message indexes)."""
+        """Complete file: chunks via the summary's chunk indexes (+ message indexes).
+
+        A chunk that cannot be read is skipped as a :class:`Gap` with the chunk
+        index's message time range; the following chunks are still read.
+        """
         for ci in self._chunk_indexes:
             try:
                 fp.seek(ci.chunk_start_offset)
                 head = _read_exact(fp, 9)
                 opcode, length = struct.unpack("<BQ", head)
                 if opcode != Opcode.CHUNK:
-                    raise _Truncated()
-                data = _chunk_payload(_read_exact(fp, length))
-                index: dict[int, np.ndarray] = {}
-                channels = [c for c in ci.message_index_offsets if wanted is None or c in wanted]
+                    raise _CorruptChunk("no chunk record at the indexed offset")
+                if length > _MAX_RECORD:
+                    raise _CorruptChunk("implausible chunk record length")
+                body = _read_exact(fp, length)
+                if _chunk_frame(body[:64], length) is None:
+                    raise _CorruptChunk("malformed chunk record")
+                data = _chunk_payload(body)
+            except (_Truncated, _CorruptChunk, McapError, struct.error, ValueError) as exc:
+                reason = str(exc) or "chunk record incomplete"
+                self._add_gap(
+                    Gap(ci.chunk_start_offset, ci.message_start_time, ci.message_end_time, reason)
+                )
+                continue
+            index: dict[int, np.ndarray] | None = {}
+            channels = [c for c in ci.message_index_offsets if wanted is None or c in wanted]
+            try:
                 for channel_id in channels:
                     fp.seek(ci.message_index_offsets[channel_id])
                     op, mlen = struct.unpack("<BQ", _read_exact(fp, 9))
-                    if op != Opcode.MESSAGE_INDEX:
+                    if op != Opcode.MESSAGE_INDEX or mlen > _MAX_RECORD:
                         raise _Truncated()
                     cid, rows = _message_index(_read_exact(fp, mlen))
-                    index[cid] = rows
-                if not ci.message_index_offsets or not _check_index(data, index):
+                    index[cid] = rows  # type: ignore[index]
+            except (_Truncated, struct.error, ValueError):
+                index = None  # a damaged message index: find the messages by a record walk
+            if index is None or not ci.message_index_offsets or not _check_index(data, index):
+                try:
                     index = _scan_chunk(data)[0]
-            except (_Truncated, McapError, struct.error, ValueError, zlib.error) as exc:
-                self.truncated = True
-                self.problem = f"corrupt chunk at byte {ci.chunk_start_offset}: {exc or 'bad data'}"
-                return
-            except BagError:
-                raise
-            except Exception as exc:  # noqa: BLE001  (decompressor errors from broken data)
-                self.truncated = True
-                self.problem = f"corrupt chunk at byte {ci.chunk_start_offset}: {exc}"
-                return
+                except _Truncated:
+                    self._add_gap(
+                        Gap(
+                            ci.chunk_start_offset,
+                            ci.message_start_time,
+                            ci.message_end_time,
+                            "corrupt records",
+                        )
+                    )
+                    continue
             keep = {c: r for c, r in index.items() if wanted is None or c in wanted}
             yield ChunkView(data, _file_order(keep))
 
@@ -460,9 +677,12 @@ class Bag:
     def _yaml_qos(self) -> dict[str, list[dict[str, Any]]]:
         info = self.rosbag2_metadata().get("topics_with_message_count", [])
         out = {}
-        for entry in info:
-            meta = entry.get("topic_metadata", {})
-            out[meta.get("name", "")] = parse_profiles(meta.get("offered_qos_profiles"))
+        try:
+            for entry in info:
+                meta = entry.get("topic_metadata", {})
+                out[meta.get("name", "")] = parse_profiles(meta.get("offered_qos_profiles"))
+        except (AttributeError, TypeError, ValueError, yaml.YAMLError):
+            return {}  # a malformed metadata.yaml: the channels' own QoS metadata is used
         return out
 
     def rosbag2_metadata(self) -> dict[str, Any]:
@@ -471,9 +691,10 @@ class Bag:
             return {}
         try:
             data = yaml.safe_load((self.bag_dir / "metadata.yaml").read_text(encoding="utf-8"))
-            return data.get("rosbag2_bagfile_information", {}) or {}
-        except (yaml.YAMLError, AttributeError, OSError):
-            return {}
+            info = data.get("rosbag2_bagfile_information", {}) or {}
+            return info if isinstance(info, dict) else {}
+        except (yaml.YAMLError, AttributeError, OSError, UnicodeDecodeError, RecursionError):
+            return {}  # only a QoS fallback: the MCAP file itself carries everything
 
     def _channel_ids(self, topics: Iterable[str] | None) -> set[int] | None:
         if topics is None:
@@ -555,12 +776,24 @@ def _resolve(path: Path) -> tuple[Path, Path | None]:
 
 
 def _files_from_metadata(bag_dir: Path) -> list[Path]:
+    """The bag's files listed in its metadata.yaml ([] if absent or not a rosbag2 mapping).
+
+    A metadata.yaml that is not text at all is an error: it is not a rosbag2
+    bag directory (give the ``.mcap`` file itself to read it anyway).
+    """
+    meta = bag_dir / "metadata.yaml"
     try:
-        data = yaml.safe_load((bag_dir / "metadata.yaml").read_text(encoding="utf-8"))
+        data = yaml.safe_load(meta.read_text(encoding="utf-8"))
         rel = data["rosbag2_bagfile_information"]["relative_file_paths"]
-    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        files = [bag_dir / str(p) for p in rel]
+    except UnicodeDecodeError as exc:
+        raise BagError(
+            f"{meta} is not a text file (byte {exc.start}); not a rosbag2 bag directory "
+            "(give the .mcap file itself to read it anyway)"
+        ) from None
+    except (OSError, yaml.YAMLError, KeyError, TypeError, RecursionError):
         return []
-    return [bag_dir / p for p in rel if (bag_dir / p).is_file()]
+    return [f for f in files if f.suffix == ".mcap" and f.is_file()]
 
 
 def open_bag(path: str | Path) -> Bag:

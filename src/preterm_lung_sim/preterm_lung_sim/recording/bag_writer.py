@@ -427,4 +427,8 @@ class BagWriter:
             tmp.write_text(text, encoding="utf-8")
             os.replace(tmp, target)
         except OSError as exc:
+            try:
+                tmp.unlink(missing_ok=True)  # no half-written temporary left behind (disk full)
+            except OSError:
+                pass
             raise RecordingError(f"cannot write {target}: {exc.strerror or exc}") from None

@@ -26,6 +26,7 @@ larynx changes seen in the breaths, e.g. the model's CPAP trigger) and ``result`
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import platform
@@ -383,12 +384,42 @@ def _status(patient: Patient) -> tuple[int, str]:
     return 0, "running"
 
 
-#: ``record_run`` refuses to start with less free space than this on the target file system.
-MIN_FREE_BYTES = 64 * 1024 * 1024
+#: Measured size of a batch recording at 100 Hz with every topic, per simulated hour
+#: (``bench/recording_size.py``: 80-86 MB/h, 2.06 GB for 24 h; the upper figure is used).
+BYTES_PER_SIMULATED_HOUR = 86e6
+#: Sample rate the figure above was measured at.
+MEASURED_RATE_HZ = 100.0
+#: Header, schemas, metadata records (static curves, parameters) and the summary.
+FIXED_BYTES = 2e6
+#: ``record_run`` refuses to start when less than this much simulated time fits.
+MIN_RECORDED_S = 60.0
+
+log = logging.getLogger(__name__)
 
 
-def _check_free_space(path: Path) -> None:
-    """A clear error at start when the target file system is (nearly) full."""
+def estimated_bytes(
+    simulated_s: float, publish_rate_hz: float = 100.0, topics: Iterable[str] | None = None
+) -> float:
+    """Expected bag size for ``simulated_s`` of recording (scaled from the measured rate).
+
+    Per-sample records dominate; the size scales with the sample rate and with the
+    share of the six per-sample records that are recorded.
+    """
+    selected = set(RECORDED_TOPICS if topics is None else topics)
+    share = sum(1 for _, topic, _ in SAMPLE_RECORDS if topic in selected) / len(SAMPLE_RECORDS)
+    per_s = BYTES_PER_SIMULATED_HOUR / 3600.0 * (publish_rate_hz / MEASURED_RATE_HZ)
+    return FIXED_BYTES + per_s * max(share, 0.02) * simulated_s
+
+
+def _check_free_space(
+    path: Path, max_hours: float, publish_rate_hz: float, topics: Iterable[str] | None
+) -> None:
+    """Refuse clearly when the target cannot hold even a minute; warn when the run may not fit.
+
+    The need is estimated from the run length (``max_hours``; a run that stops at
+    failure needs less) and the measured bytes per simulated hour.  A read-only
+    file system is reported as such, never as a lack of space.
+    """
     probe = path
     while not probe.exists() and probe != probe.parent:
         probe = probe.parent
@@ -396,11 +427,27 @@ def _check_free_space(path: Path) -> None:
         stat = os.statvfs(probe)
     except OSError:
         return  # BagWriter reports unusable paths
+    if stat.f_flag & os.ST_RDONLY:
+        raise RecordingError(f"cannot record to {path}: read-only file system ({probe})")
+    if stat.f_blocks == 0:  # a pseudo file system: no meaningful free-space figure
+        return
     free = stat.f_bavail * stat.f_frsize
-    if stat.f_blocks > 0 and free < MIN_FREE_BYTES:  # f_blocks 0: a pseudo file system
+    need = estimated_bytes(max_hours * 3600.0, publish_rate_hz, topics)
+    floor = min(need, estimated_bytes(MIN_RECORDED_S, publish_rate_hz, topics))
+    per_hour = (need - FIXED_BYTES) / max_hours / 1e6
+    if free < floor:
         raise RecordingError(
-            f"cannot record to {path}: only {free / 1e6:.1f} MB free on its file system "
-            f"(a simulated hour takes about 85 MB)"
+            f"cannot record to {path}: only {free / 1e6:.1f} MB free on its file system, "
+            f"less than one simulated minute needs (~{floor / 1e6:.1f} MB; "
+            f"about {per_hour:.0f} MB per simulated hour)"
+        )
+    if free < need:
+        fits_h = max(0.0, free - FIXED_BYTES) / max(per_hour * 1e6, 1.0)
+        log.warning(
+            "warning: recording %s may need up to %.0f MB (%g simulated h at about %.0f MB/h) "
+            "but only %.0f MB are free: if the run lasts longer than about %.2f h it stops "
+            "with 'No space left on device' (the bag keeps what was written)",
+            path, need / 1e6, max_hours, per_hour, free / 1e6, fits_h,
         )
 
 
@@ -490,7 +537,7 @@ def record_run(
     extra.setdefault("max_hours", f"{max_hours:g}")
     extra.setdefault("stop_on_failure", str(bool(stop_on_failure)))
     meta = run_metadata(patient.params, str(extra.pop("recorder", "preterm-lung simulate")), extra)
-    _check_free_space(Path(path))
+    _check_free_space(Path(path), max_hours, publish_rate_hz, selected)
     writer = BagWriter(path, metadata=meta, compression=compression)
     t_wall = time.monotonic()
     period = 1.0 / publish_rate_hz

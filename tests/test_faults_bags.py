@@ -1,0 +1,332 @@
+"""Fault matrix, recordings: corrupt chunks, foreign bags, bad files, closed pipes (issue 8).
+
+Real processes (``preterm-lung analyze`` / ``replay``) on real files: a bag
+recorded by ``preterm-lung simulate s3 --record`` (0.30 h to failure, 19
+chunks of 60 simulated seconds) with one bit flipped inside chunk k, bags
+written by another tool, broken metadata.yaml files.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import REPO
+from mcap.reader import make_reader
+from mcap.writer import Writer as McapWriter
+
+from preterm_lung_sim.recording.bag_reader import open_bag
+from preterm_lung_sim.recording.definitions import BREATH_METRICS, schema_text
+
+_SCRIPT = REPO / ".venv" / "bin" / "preterm-lung"
+CLI = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "preterm_lung_sim.cli.main"]
+BREATHS_S3 = 1080  # s3, constant f: failure at the end of breath 1080 (0.30 h)
+
+
+def run_cli(env: dict[str, str], *args: object,
+            timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=REPO, env=env)
+
+
+def one_error_line(out: subprocess.CompletedProcess, command: str) -> str:
+    """Exit 2, nothing on stdout, exactly one ``preterm-lung CMD: error:`` line."""
+    assert out.returncode == 2, (out.returncode, out.stdout, out.stderr)
+    assert out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"preterm-lung {command}: error: "), out.stderr
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def s3_bag(tmp_path_factory: pytest.TempPathFactory, ros_env: dict[str, str]) -> Path:
+    """A real ``simulate s3 --record`` bag."""
+    bag = tmp_path_factory.mktemp("faults") / "s3"
+    out = run_cli(ros_env, "simulate", "s3", "--record", bag, "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["breaths"] == BREATHS_S3
+    return bag
+
+
+def _chunks(mcap: Path) -> list:
+    with open(mcap, "rb") as fp:
+        summary = make_reader(fp).get_summary()
+    return sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+
+def _flipped(src: Path, dst: Path, k: int, *, where: str = "data", cut_summary: bool = False
+             ) -> tuple[Path, object]:
+    """Copy of bag ``src`` with one bit flipped in chunk k; optionally without its summary."""
+    shutil.copytree(src, dst)
+    mcap = dst / f"{src.name}_0.mcap"
+    chunks = _chunks(mcap)
+    ci = chunks[k]
+    data = bytearray(mcap.read_bytes())
+    if where == "data":  # inside the compressed records
+        off = ci.chunk_start_offset + ci.chunk_length // 2
+    else:  # the record length: the framing breaks, the scan must resynchronise
+        off = ci.chunk_start_offset + 1 + 5
+    data[off] ^= 0x10
+    if cut_summary:  # as if the recorder died after the last chunk: no summary, no footer
+        last = chunks[-1]
+        data = data[: last.chunk_start_offset + last.chunk_length + 10]
+    mcap.write_bytes(bytes(data))
+    return dst, ci
+
+
+@pytest.mark.parametrize("where,cut", [("data", False), ("data", True), ("length", True)],
+                         ids=["crc-indexed", "crc-scan", "framing-scan"])
+def test_corrupt_chunk_is_skipped_and_reported(s3_bag: Path, ros_env: dict[str, str],
+                                               tmp_path: Path, where: str, cut: bool) -> None:
+    """A bit flipped in chunk 7: every other chunk is read; the lost span is the chunk's."""
+    k = 7
+    bag, ci = _flipped(s3_bag, tmp_path / "bad", k, where=where, cut_summary=cut)
+    out = run_cli(ros_env, "analyze", bag, "--json", "--csv", tmp_path / "series.csv")
+    assert out.returncode == 0, out.stderr  # the failure is after the gap: the TTF is certain
+    got = json.loads(out.stdout)
+    lost_s = (ci.message_start_time * 1e-9, ci.message_end_time * 1e-9)
+    # every breath of the other 18 chunks, including all those after the bad one
+    expected = BREATHS_S3 - round(lost_s[1] - lost_s[0])  # 1 breath per second in s3
+    assert got["breaths"] == expected
+    [span] = got["lost_spans"]
+    assert span["start_s"] == pytest.approx(lost_s[0], abs=0.02)
+    assert span["end_s"] == pytest.approx(lost_s[1], abs=0.02)
+    assert got["ttf_hours"] == pytest.approx(0.30, abs=1e-9) and got["ttf_uncertain"] is False
+    assert got["truncated"] is cut
+    rows = (tmp_path / "series.csv").read_text().splitlines()[1:]
+    header = (tmp_path / "series.csv").read_text().splitlines()[0].split(",")
+    t_end = [float(r.split(",")[header.index("t_end_s")]) for r in rows]
+    assert not any(lost_s[0] < t <= lost_s[1] for t in t_end)  # nothing invented in the gap
+    assert max(t_end) == pytest.approx(BREATHS_S3, abs=1e-6)  # read up to the last breath
+    assert f"lost simulated {lost_s[0]:.2f} s" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_corrupt_chunk_over_the_failure_makes_ttf_uncertain(s3_bag: Path,
+                                                            ros_env: dict[str, str],
+                                                            tmp_path: Path) -> None:
+    """The chunk holding the failing breath is lost: exit 3 and the interval, not 'not reached'."""
+    chunks = _chunks(s3_bag / "s3_0.mcap")
+    k = next(i for i, c in enumerate(chunks) if c.message_end_time >= BREATHS_S3 * 10**9
+             and c.message_start_time < BREATHS_S3 * 10**9)
+    bag, ci = _flipped(s3_bag, tmp_path / "bad", k)
+    out = run_cli(ros_env, "analyze", bag, "--json")
+    assert out.returncode == 3, out.stderr
+    got = json.loads(out.stdout)
+    assert got["ttf_uncertain"] is True and got["ttf_hours"] is None
+    lo, hi = got["ttf_bounds_hours"]
+    assert lo <= ci.message_start_time / 3.6e12 + 1e-9 and hi is None
+    assert "time to failure uncertain" in out.stderr
+    text = run_cli(ros_env, "analyze", bag)
+    assert text.returncode == 3
+    assert "UNCERTAIN" in text.stdout and "not reached" not in text.stdout
+
+
+def test_corrupt_chunk_random_flips_never_lose_other_chunks(s3_bag: Path,
+                                                            tmp_path: Path) -> None:
+    """Bits flipped anywhere in a chunk (header or data): at most that chunk is lost."""
+    import random
+
+    from preterm_lung_sim.recording.analysis import analyze_bag
+
+    mcap = s3_bag / "s3_0.mcap"
+    original = mcap.read_bytes()
+    chunks = _chunks(mcap)
+    rng = random.Random(8)
+    for trial in range(8):
+        ci = chunks[rng.randrange(1, len(chunks) - 2)]
+        off = ci.chunk_start_offset + (rng.randrange(0, 60) if trial % 2 else
+                                       rng.randrange(60, ci.chunk_length))
+        data = bytearray(original)
+        data[off] ^= 1 << rng.randrange(8)
+        path = tmp_path / f"flip{trial}.mcap"
+        path.write_bytes(bytes(data))
+        result = analyze_bag(path)
+        lost = round(sum((g.end_s or 0) - (g.start_s or 0) for g in result.gaps))
+        assert len(result.gaps) <= 1
+        assert result.breaths >= BREATHS_S3 - 60 and result.breaths + lost >= BREATHS_S3 - 1
+
+
+# ------------------------------------------------------------------ foreign bags
+def _cdr_float64(value: float) -> bytes:
+    return b"\x00\x01\x00\x00" + struct.pack("<d", value)
+
+
+def _cdr_string(text: str) -> bytes:
+    raw = text.encode() + b"\x00"
+    return b"\x00\x01\x00\x00" + struct.pack("<I", len(raw)) + raw
+
+
+def _write_foreign(path: Path, topics: dict[str, tuple[str, str, list[bytes]]]) -> Path:
+    """An MCAP (profile ros2, ros2msg, cdr) as another tool would write it."""
+    with open(path, "wb") as fp:
+        w = McapWriter(fp)
+        w.start(profile="ros2", library="another tool")
+        for topic, (msgtype, text, payloads) in topics.items():
+            sid = w.register_schema(msgtype, "ros2msg", text.encode())
+            cid = w.register_channel(topic, "cdr", sid)
+            for i, payload in enumerate(payloads):
+                w.add_message(cid, (i + 1) * 10**9, payload, (i + 1) * 10**9, sequence=i)
+        w.finish()
+    return path
+
+
+FLOAT64 = ("std_msgs/msg/Float64", "float64 data\n")
+
+
+def test_float64_on_state_and_breath_is_refused(ros_env: dict[str, str], tmp_path: Path) -> None:
+    bag = _write_foreign(tmp_path / "f64.mcap", {
+        "/state": (*FLOAT64, [_cdr_float64(1.0)] * 5),
+        "/breath": (*FLOAT64, [_cdr_float64(2.0)] * 5),
+    })
+    line = one_error_line(run_cli(ros_env, "analyze", bag), "analyze")
+    assert "nothing to analyse" in line and "/state has type std_msgs/msg/Float64" in line
+    assert "/breath has type std_msgs/msg/Float64" in line
+
+
+def test_other_breathmetrics_definition_is_refused(ros_env: dict[str, str],
+                                                   tmp_path: Path) -> None:
+    """Our type name with another definition: refused, no invented TTF."""
+    text = "float64 volume\nbool failed_flag\n"
+    payload = b"\x00\x01\x00\x00" + struct.pack("<d?", 1.0, True)
+    bag = _write_foreign(tmp_path / "other.mcap",
+                         {"/breath": (BREATH_METRICS, text, [payload] * 10)})
+    line = one_error_line(run_cli(ros_env, "analyze", bag, "--json"), "analyze")
+    assert "definition differs from ours" in line and "missing" in line
+
+
+def test_chatter_only_is_refused(ros_env: dict[str, str], tmp_path: Path) -> None:
+    bag = _write_foreign(tmp_path / "chatter.mcap", {
+        "/chatter": ("std_msgs/msg/String", "string data\n", [_cdr_string("hello")] * 3),
+    })
+    line = one_error_line(run_cli(ros_env, "analyze", bag), "analyze")
+    assert "nothing to analyse" in line and "/chatter (std_msgs/msg/String)" in line
+
+
+def test_foreign_topic_beside_ours_is_named(s3_bag: Path, ros_env: dict[str, str],
+                                            tmp_path: Path) -> None:
+    """Our /breath plus someone's /chatter: analysed, with a warning naming what was skipped."""
+    payloads = [data for _, _, _, data in open_bag(s3_bag).raw_messages(["/breath"])]
+    bag = _write_foreign(tmp_path / "mixed.mcap", {
+        "/breath": (BREATH_METRICS, schema_text(BREATH_METRICS), payloads),
+        "/chatter": ("std_msgs/msg/String", "string data\n", [_cdr_string("hi")] * 3),
+    })
+    out = run_cli(ros_env, "analyze", bag, "--json")
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    assert got["breaths"] == BREATHS_S3 and got["ttf_hours"] == pytest.approx(0.30)
+    assert "ignored topics that are not the patient's: /chatter (std_msgs/msg/String)" in (
+        out.stderr)
+
+
+# ------------------------------------------------------------------ bad files
+def _binary_metadata(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    (dst / "metadata.yaml").write_bytes(b"\xff\xfe\x00\x01" + os.urandom(2000))
+    return dst
+
+
+def test_binary_metadata_yaml(s3_bag: Path, ros_env: dict[str, str], tmp_path: Path) -> None:
+    bag = _binary_metadata(s3_bag, tmp_path / "binmeta")
+    line = one_error_line(run_cli(ros_env, "analyze", bag), "analyze")
+    assert "metadata.yaml is not a text file" in line
+    line = one_error_line(run_cli(ros_env, "replay", bag), "replay")
+    assert "metadata.yaml is not a text file" in line
+    direct = run_cli(ros_env, "analyze", bag / "s3_0.mcap", "--json")  # the hint works
+    assert direct.returncode == 0, direct.stderr
+    assert json.loads(direct.stdout)["breaths"] == BREATHS_S3
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("--delay", "inf"), "--delay must be between 0 and"),
+    (("--delay", "nan"), "--delay must be between 0 and"),
+    (("--delay", "-1"), "--delay must be between 0 and"),
+    (("--rate", "inf"), "--rate must be a finite number > 0"),
+    (("--rate", "nan"), "--rate must be a finite number > 0"),
+    (("--rate", "0"), "--rate must be a finite number > 0"),
+    (("--wait-for-subscribers", "-3"), "--wait-for-subscribers must be >= 0"),
+    (("--topics", "/nope"), "topics not in"),
+])
+def test_replay_bad_options(args: tuple[str, ...], needle: str, s3_bag: Path,
+                            ros_env: dict[str, str]) -> None:
+    line = one_error_line(run_cli(ros_env, "replay", s3_bag, *args), "replay")
+    assert needle in line
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "random", "text", "dir_without_mcap"])
+def test_unusable_files_one_line(kind: str, ros_env: dict[str, str], tmp_path: Path) -> None:
+    """(Held before issue 8; kept in the matrix.)"""
+    path = tmp_path / kind
+    if kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "random":
+        path.write_bytes(os.urandom(4096))
+    elif kind == "text":
+        path.write_text("not a bag\n")
+    elif kind == "dir_without_mcap":
+        path.mkdir()
+        (path / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    for command in ("analyze", "replay"):
+        one_error_line(run_cli(ros_env, command, path), command)
+
+
+def test_truncated_bag_reports_what_it_holds(s3_bag: Path, ros_env: dict[str, str],
+                                             tmp_path: Path) -> None:
+    """(Held before issue 8.) Cut in the middle, as after kill -9: exit 0, says truncated."""
+    data = (s3_bag / "s3_0.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
+    out = run_cli(ros_env, "analyze", tmp_path / "cut.mcap", "--json")
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    assert got["truncated"] is True and got["lost_spans"] == []
+    assert 300 < got["breaths"] < BREATHS_S3
+    assert "is truncated" in out.stderr
+
+
+@pytest.mark.parametrize("fmt", [(), ("--json",)], ids=["text", "json"])
+def test_analyze_into_closed_pipe_is_quiet(fmt: tuple[str, ...], s3_bag: Path,
+                                           ros_env: dict[str, str]) -> None:
+    """``analyze BAG | head`` when head has gone: no traceback, exit 141 (as coreutils)."""
+    proc = subprocess.Popen([*CLI, "analyze", str(s3_bag), *fmt], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, cwd=REPO, env=ros_env)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # the reader is gone before anything is written
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141
+    assert "Traceback" not in err and "BrokenPipe" not in err and "Exception" not in err
+
+
+# ------------------------------------------------------------------ replay over a gap
+@pytest.mark.ros
+def test_replay_skips_corrupt_chunk_with_warning(s3_bag: Path, ros_env: dict[str, str],
+                                                 tmp_path: Path) -> None:
+    """replay publishes every readable chunk and names the span it skips."""
+    pytest.importorskip("rclpy")
+    bag, ci = _flipped(s3_bag, tmp_path / "bad", 7)
+    out = run_cli(ros_env, "replay", bag, "--topics", "/breath", "--rate", "20000",
+                  "--delay", "0")
+    assert out.returncode == 0, out.stderr
+    lost_s = (ci.message_start_time * 1e-9, ci.message_end_time * 1e-9)
+    expected = BREATHS_S3 - round(lost_s[1] - lost_s[0])
+    assert out.stdout.startswith(f"replayed {expected} messages from {bag}; skipped 1 corrupt")
+    assert f"skipping simulated {lost_s[0]:.2f}-{lost_s[1]:.2f} s" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_cli_does_not_import_nodes_and_nodes_not_cli(ros_env: dict[str, str]) -> None:
+    """The replay implementation lives in recording/: no import circle between cli and nodes."""
+    code = ("import sys, importlib; importlib.import_module(sys.argv[1]); "
+            "print(sorted({m.split('.')[1] for m in sys.modules "
+            "if m.startswith('preterm_lung_sim.') and m.count('.') >= 1}))")
+    for module, forbidden in (("preterm_lung_sim.cli.recording_cmds", "nodes"),
+                              ("preterm_lung_sim.cli.main", "nodes"),
+                              ("preterm_lung_sim.nodes.replay_node", "cli")):
+        out = subprocess.run([sys.executable, "-c", code, module], capture_output=True,
+                             text=True, env=ros_env, timeout=60, check=True)
+        assert forbidden not in out.stdout, (module, out.stdout)
