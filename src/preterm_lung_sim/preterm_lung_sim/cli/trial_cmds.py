@@ -122,6 +122,12 @@ def options_from_args(args: argparse.Namespace) -> Any:
         label = args.label or re.sub(r"[^A-Za-z0-9_.-]", "_", name)[:64] or "controller"
         controller = ControllerSpec(label, spec.argv)
     refs = tuple(r.strip() for r in args.references.split(",") if r.strip())
+    from preterm_lung_sim.trial.runner import REFERENCES
+
+    unknown = [r for r in refs if r not in REFERENCES]
+    if unknown:
+        raise CliError(f"--references: unknown reference '{unknown[0]}' (allowed: "
+                       f"{', '.join(REFERENCES)})")
     if len(set(refs)) != len(refs):
         raise CliError(f"--references = {args.references!r}: a reference is listed twice")
     out = args.out or Path("trials") / (

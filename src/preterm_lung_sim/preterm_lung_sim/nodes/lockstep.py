@@ -30,6 +30,7 @@ readiness check).  ``use_sim_time`` defaults to true.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -88,6 +89,22 @@ class LockstepController(Node):
             self.ack_pub.publish(UInt32(data=msg.breath_index))
 
 
+def make_executor() -> Any:
+    """The controller's executor: single-threaded, or rclpy's EventsExecutor on request.
+
+    Default: SingleThreadedExecutor (measured no slower here); ``PRETERM_CONTROLLER_EXECUTOR=
+    events`` tries rclpy.experimental.EventsExecutor.
+    """
+    if os.environ.get("PRETERM_CONTROLLER_EXECUTOR", "single") == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor()
+        except ImportError:
+            pass
+    return SingleThreadedExecutor()
+
+
 def run_controller(factory: Callable[[], Node], args: list[str] | None, tag: str,
                    user_errors: tuple[type[BaseException], ...] = (ValueError,)) -> int:
     """Init rclpy, build the node, spin until SIGINT/SIGTERM; exit code (2 = bad input)."""
@@ -103,7 +120,7 @@ def run_controller(factory: Callable[[], Node], args: list[str] | None, tag: str
             return 2
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
             try:
