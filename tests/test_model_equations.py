@@ -66,7 +66,7 @@ def test_initial_state_is_table6() -> None:
     p = preset_params("high_cw")
     y0 = initial_state(p)
     assert y0[0] == 0.0 and y0[1] == pytest.approx(1e-4) and y0[3] == 0.0
-    assert y0[2] == pytest.approx(0.918, abs=2e-3)  # P_el at FRC (paper: 0.954)
+    assert y0[2] == pytest.approx(0.954, abs=2e-3)  # P_el at FRC, Table 6 (c_F/d_F 0.125/0.5)
 
 
 @pytest.fixture(scope="module")

@@ -1,9 +1,15 @@
-"""Table 5 (time to failure): values of simulations 1, 3, 11 and every ordering.
+"""Table 5 (time to failure) with the default volume-loss reading.
 
-Tolerance: the issue's goal of 15% per cell. Simulation 3 (constant f) is the
-calibration target of the volume-loss gain (docs/model.md), so its value
-checks the calibration is still in force rather than the model; simulations 1
-and 11 are predictions. The full 42-cell grid runs in ``make reproduce``.
+Tests that move with the model: every cell within 15% of the paper, or a
+strict xfail that names the cell and its measured ratio (so an improvement
+turns the xfail into a failure and the list is updated, never widened); every
+ordering the paper's effects imply; the permanent-closure factor in 0.85-0.95
+for each pair (paper: 0.89-0.91); s12 within 10% of s11 (paper: equal).
+
+Bookkeeping (docs/model.md, "Volume-loss rule"): the gain is fitted on the
+cells of calibration.DEFAULT_FIT_CELLS, the readings were compared on the
+constant-f column; the variable-f columns are held out. The 42-cell grid is
+``slow``; the constant-f cells of s1, s3, s4, s11-s14 run in the fast suite.
 """
 
 from __future__ import annotations
@@ -12,13 +18,26 @@ from functools import cache
 
 import pytest
 
-from preterm_lung_sim.model.scenarios import TABLE5, VARIANTS, run_to_failure
+from preterm_lung_sim.model.scenarios import (
+    CLOSURE_PAIRS,
+    PAPER_ORDERINGS,
+    TABLE5,
+    VARIANTS,
+    run_to_failure,
+)
+
+#: Cells of the default reading outside 15%, with the ratio measured by
+#: `make reproduce` (docs/reproduction.md). Strict: a cell that comes inside fails.
+KNOWN_MISSES: dict[tuple[str, str], float] = {
+}
+
+FAST_ROWS = ("s1", "s3", "s4", "s11", "s12", "s13", "s14")
 
 
 @cache
 def ttf_hours(name: str, variant: str = "constant") -> float:
     patient = run_to_failure(name, variant, max_hours=4.0 * paper(name, variant))
-    assert patient.failed, f"{name} {variant} did not fail"
+    assert patient.failed, f"{name} {variant} did not fail within 4x the paper's time"
     return patient.failure_time_s / 3600.0
 
 
@@ -26,52 +45,67 @@ def paper(name: str, variant: str = "constant") -> float:
     return TABLE5[name].paper_ttf_hours[VARIANTS.index(variant)]
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
-@pytest.mark.parametrize("name", ["s1", "s3"])
-def test_ttf_within_15_percent(name: str, variant: str) -> None:
-    assert ttf_hours(name, variant) == pytest.approx(paper(name, variant), rel=0.15)
+def _cell_params(rows: tuple[str, ...], variants: tuple[str, ...]) -> list[object]:
+    out: list[object] = []
+    for name in rows:
+        for variant in variants:
+            marks = [] if (name in FAST_ROWS and variant == "constant") else [pytest.mark.slow]
+            if (name, variant) in KNOWN_MISSES:
+                marks.append(pytest.mark.xfail(
+                    strict=True, reason=f"known departure: {name} {variant} at "
+                    f"x{KNOWN_MISSES[(name, variant)]:.2f} of the paper (docs/reproduction.md)"))
+            out.append(pytest.param(name, variant, marks=marks, id=f"{name}-{variant}"))
+    return out
 
 
-@pytest.mark.xfail(strict=True, reason="known departure: CPAP benefit under-predicted by the "
-                   "calibrated rule (s11 about -21%), docs/reproduction.md")
-def test_s11_cpap_ttf_within_15_percent() -> None:
-    assert ttf_hours("s11") == pytest.approx(paper("s11"), rel=0.15)
+@pytest.mark.parametrize(("name", "variant"), _cell_params(tuple(TABLE5), VARIANTS))
+def test_cell_within_15_percent(name: str, variant: str) -> None:
+    ratio = ttf_hours(name, variant) / paper(name, variant)
+    assert abs(ratio - 1.0) <= 0.15, f"{name} {variant}: x{ratio:.3f} of the paper"
 
 
-def test_s11_cpap_departure_is_what_the_docs_state() -> None:
-    """The documented departure (-21%) must stay a departure of that size."""
-    assert 0.70 < ttf_hours("s11") / paper("s11") < 0.90
+def _column(variant: str, fast: bool) -> object:
+    return pytest.param(variant, marks=[] if fast else [pytest.mark.slow], id=variant)
 
 
-def test_high_chest_wall_compliance_fails_sooner() -> None:
+@pytest.mark.parametrize("variant", [_column(v, False) for v in VARIANTS])
+def test_every_ordering_of_the_paper(variant: str) -> None:
+    broken = [(a, b, ttf_hours(a, variant), ttf_hours(b, variant)) for a, b in PAPER_ORDERINGS
+              if not ttf_hours(a, variant) < ttf_hours(b, variant)]
+    assert not broken, broken
+
+
+def test_fast_orderings_high_chest_wall_and_cpap() -> None:
+    """The orderings among the fast rows: high C_w, closure, CPAP, earlier CPAP."""
     assert ttf_hours("s3") < ttf_hours("s1") / 5.0  # paper: 0.30 vs 2.49 h
+    assert ttf_hours("s4") < ttf_hours("s3") < ttf_hours("s11") < ttf_hours("s13") \
+        < ttf_hours("s14")
+    assert ttf_hours("s4") < ttf_hours("s12")
 
 
-def test_cpap_extends_and_earlier_cpap_gains_more() -> None:
-    assert ttf_hours("s3") < ttf_hours("s11") < ttf_hours("s13")
+@pytest.mark.parametrize("variant", [_column(v, False) for v in VARIANTS])
+@pytest.mark.parametrize(("plain", "closed"), CLOSURE_PAIRS)
+def test_permanent_closure_factor(plain: str, closed: str, variant: str) -> None:
+    """'time to failure is ~10% faster with the permanent collapse' (paper: 0.89-0.91)."""
+    factor = ttf_hours(closed, variant) / ttf_hours(plain, variant)
+    assert 0.85 <= factor <= 0.95, f"{closed}/{plain} {variant}: {factor:.3f}"
 
 
-@pytest.mark.parametrize(("plain", "permanent"), [("s3", "s4"), ("s1", "s2")])
-def test_permanent_closure_shortens_ttf(plain: str, permanent: str) -> None:
-    assert ttf_hours(permanent) < ttf_hours(plain)
-    assert ttf_hours(permanent) == pytest.approx(paper(permanent), rel=0.15)
+def test_permanent_closure_factor_high_chest_wall_fast() -> None:
+    factor = ttf_hours("s4") / ttf_hours("s3")
+    assert 0.85 <= factor <= 0.95, factor
 
 
-@pytest.mark.xfail(strict=True, reason="known departure: the 'newly closed' gamma reading "
-                   "shortens TTF by 1-2%, the paper by 10% (docs/model.md, 'Permanent closure')")
-def test_permanent_closure_shortens_ttf_by_about_ten_percent() -> None:
-    for plain, permanent in (("s3", "s4"), ("s1", "s2")):
-        ratio = ttf_hours(permanent) / ttf_hours(plain)
-        assert 0.8 < ratio < 0.97, (plain, permanent, ratio)  # paper: 0.90
+@pytest.mark.parametrize("variant", [_column("constant", True), _column("variable", False),
+                                     _column("variable_apnea", False)])
+def test_s12_within_10_percent_of_s11(variant: str) -> None:
+    """CPAP re-opens what closed: with 10% closure TTF stays that of s11 (paper 0.83, 0.83)."""
+    assert ttf_hours("s12", variant) == pytest.approx(ttf_hours("s11", variant), rel=0.10)
 
 
-def test_variable_rate_and_apnea_change_ttf_little() -> None:
-    for variant in ("variable", "variable_apnea"):
-        assert ttf_hours("s3", variant) == pytest.approx(ttf_hours("s3"), rel=0.15)
-
-
+@pytest.mark.slow
 def test_laryngeal_braking_extends_ttf_about_tenfold() -> None:
     low = ttf_hours("s5") / ttf_hours("s1")  # paper: 24.7 / 2.49 = 9.9
     assert 7.0 < low < 14.0
     high = ttf_hours("s7") / ttf_hours("s3")  # paper: 18.5 / 0.30 = 62
-    assert high > 10.0
+    assert 40.0 < high < 90.0

@@ -218,10 +218,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 # -------------------------------------------------------------------- table5
-def table5_cell(name: str, variant: str, max_hours: float = TABLE5_MAX_HOURS) -> dict[str, Any]:
+def table5_cell(name: str, variant: str, max_hours: float = TABLE5_MAX_HOURS,
+                overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """TTF of one Table 5 cell beside the paper's value."""
     start = time.perf_counter()
-    patient = run_to_failure(name, variant, max_hours=max_hours)
+    patient = run_to_failure(name, variant, overrides, max_hours=max_hours)
     ttf = patient.failure_time_s / 3600.0 if patient.failed else None
     paper = TABLE5[name].paper_ttf_hours[VARIANTS.index(variant)]
     return {"scenario": name, "variant": variant, "ttf_hours": ttf, "paper_hours": paper,
@@ -230,7 +231,8 @@ def table5_cell(name: str, variant: str, max_hours: float = TABLE5_MAX_HOURS) ->
 
 
 def run_table5(jobs: int = 2, scenarios: list[str] | None = None,
-               progress: bool = True) -> list[dict[str, Any]]:
+               progress: bool = True,
+               overrides: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """Every requested cell, in table order, run on ``jobs`` processes."""
     from tqdm import tqdm
 
@@ -245,7 +247,7 @@ def run_table5(jobs: int = 2, scenarios: list[str] | None = None,
                    key=lambda c: -TABLE5[c[0]].paper_ttf_hours[0])
     results: dict[tuple[str, str], dict[str, Any]] = {}
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(table5_cell, n, v) for n, v in cells]
+        futures = [pool.submit(table5_cell, n, v, TABLE5_MAX_HOURS, overrides) for n, v in cells]
         with tqdm(total=len(futures), desc="table5", unit="cell", file=sys.stderr,
                   disable=not progress) as bar:
             for fut in as_completed(futures):
@@ -255,8 +257,9 @@ def run_table5(jobs: int = 2, scenarios: list[str] | None = None,
     return [results[(n, v)] for n in names for v in VARIANTS]
 
 
-def table5_markdown(cells: list[dict[str, Any]]) -> str:
-    """Table 5 as Markdown: ours | paper | ratio per variant."""
+def table5_markdown(cells: list[dict[str, Any]], tags: dict[tuple[str, str], str] | None = None,
+                    ) -> str:
+    """Table 5 as Markdown: ours | paper | ratio per variant (ratio tagged F/S/H if given)."""
     by_key = {(c["scenario"], c["variant"]): c for c in cells}
     names = list(dict.fromkeys(c["scenario"] for c in cells))
     head = ["Sim", "Condition"]
@@ -268,31 +271,69 @@ def table5_markdown(cells: list[dict[str, Any]]) -> str:
         for v in VARIANTS:
             c = by_key[(n, v)]
             ratio = "-" if c["ratio"] is None else f"{c['ratio']:.2f}"
+            if tags is not None:
+                ratio += f" {TAG_LETTERS[tags[(n, v)]]}"
             row += [_fmt(c["ttf_hours"]), f"{c['paper_hours']:g}", ratio]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
 
-def table5_summary(cells: list[dict[str, Any]], tolerance: float = 0.15) -> str:
-    """Which cells are within ``tolerance`` of the paper, and the worst ones."""
-    ok = [c for c in cells if c["ratio"] is not None and abs(c["ratio"] - 1.0) <= tolerance]
+#: Cell tags of the calibration bookkeeping (docs/model.md, "Volume-loss rule").
+TAG_LETTERS = {"fit": "F", "selection": "S", "held-out": "H"}
+
+
+def _within(cells: list[dict[str, Any]], tolerance: float) -> list[dict[str, Any]]:
+    return [c for c in cells if c["ratio"] is not None and abs(c["ratio"] - 1.0) <= tolerance]
+
+
+def table5_summary(cells: list[dict[str, Any]], tolerance: float = 0.15,
+                   tags: dict[tuple[str, str], str] | None = None) -> str:
+    """Which cells are within ``tolerance`` of the paper (per tag), and the others."""
+    ok = _within(cells, tolerance)
     off = sorted((c for c in cells if c not in ok),
                  key=lambda c: -abs(math.log(c["ratio"])) if c["ratio"] else -math.inf)
-    lines = [f"**{len(ok)} of {len(cells)} cells within {tolerance:.0%} of the paper.**"]
+    head = f"**{len(ok)} of {len(cells)} cells within {tolerance:.0%} of the paper"
+    if tags is not None:
+        parts = []
+        for tag in TAG_LETTERS:
+            mine = [c for c in cells if tags[(c["scenario"], c["variant"])] == tag]
+            if mine:
+                parts.append(f"{tag} ({TAG_LETTERS[tag]}): {len(_within(mine, tolerance))} of "
+                             f"{len(mine)}")
+        head += "; " + ", ".join(parts)
+    lines = [head + ".**"]
     if off:
         lines.append("Outside: " + ", ".join(
             f"{c['scenario']} {c['variant']} (x{c['ratio']:.2f})" if c["ratio"] else
             f"{c['scenario']} {c['variant']} (no failure)" for c in off) + ".")
-    lines += [
-        "",
-        "Why the CPAP rows (s11-s14) and the permanent-closure rows depart: the paper does "
-        "not state its breath-to-breath rule; every candidate reading was calibrated on "
-        "simulation 3 and none reproduces both the chest-wall effect and the CPAP benefit "
-        "(docs/model.md, 'Volume-loss rule', with the table of candidates). The chosen "
-        "reading under-predicts the time CPAP buys; the gamma reading that follows the "
-        "paper's text shortens TTF by 1-2% where the paper has 10% (docs/model.md, "
-        "'Permanent closure').",
-    ]
+    return "\n".join(lines)
+
+
+def table5_effects(cells: list[dict[str, Any]]) -> str:
+    """The paper's effects as ratios per column: closure factor, s12/s11, orderings."""
+    from preterm_lung_sim.model.scenarios import CLOSURE_PAIRS, PAPER_ORDERINGS
+
+    ttf = {(c["scenario"], c["variant"]): c["ttf_hours"] for c in cells}
+    lines = ["| effect | paper | " + " | ".join(f"{v}: ours" for v in VARIANTS) + " |",
+             "|---|---|" + "---|" * len(VARIANTS)]
+
+    def ratio(a: str, b: str, v: str) -> str:
+        x, y = ttf.get((a, v)), ttf.get((b, v))
+        return "-" if not x or not y else f"{x / y:.3f}"
+
+    for plain, closed in (*CLOSURE_PAIRS, ("s11", "s12")):
+        paper = TABLE5[closed].paper_ttf_hours[0] / TABLE5[plain].paper_ttf_hours[0]
+        lines.append(f"| {closed}/{plain} | {paper:.3f} | "
+                     + " | ".join(ratio(closed, plain, v) for v in VARIANTS) + " |")
+    held = []
+    for v in VARIANTS:
+        bad = [f"{a} < {b}" for a, b in PAPER_ORDERINGS
+               if ttf.get((a, v)) is None or ttf.get((b, v)) is None
+               or not ttf[(a, v)] < ttf[(b, v)]]  # type: ignore[operator]
+        held.append(f"{v}: {len(PAPER_ORDERINGS) - len(bad)} of {len(PAPER_ORDERINGS)}"
+                    + (f" (broken: {', '.join(bad)})" if bad else ""))
+    lines += ["", "Orderings of the paper (each 'a < b' in TTF) that hold: " + "; ".join(held)
+              + "."]
     return "\n".join(lines)
 
 
@@ -418,9 +459,14 @@ def table4_markdown() -> str:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from preterm_lung_sim import __version__
+    from preterm_lung_sim.model import calibration as cal
 
     start = time.perf_counter()
     cells = run_table5(args.jobs)
+    tags = cal.cell_tags()
+    alt_tags = cal.cell_tags(cal.TWO_PARAMETER_FIT_CELLS)
+    alt = run_table5(args.jobs, overrides=cal.two_parameter_overrides())
+    fitted = ", ".join(f"{k} = {v:.4g}" for k, v in cal.TWO_PARAMETER_VALUES.items())
     parts = [
         "# Reproduction of the paper's tables",
         "",
@@ -439,12 +485,33 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         "",
         "## Table 5: time to failure (hours to 90% volume loss)",
         "",
-        "Volume-loss rule: the calibrated default (docs/model.md, 'Volume-loss rule'); "
-        "simulation 3, constant f, is the calibration target.",
+        f"Volume-loss rule: the default reading ({cal.describe_default()}; docs/model.md, "
+        "'Volume-loss rule'). Every ratio is tagged: **F** = fitted on (the gain is fitted "
+        f"on {', '.join(cal.DEFAULT_FIT_CELLS)} constant f), **S** = used for selection (the "
+        "readings were compared on the constant-f column), **H** = held out (never looked "
+        "at while fitting or choosing).",
         "",
-        table5_markdown(cells),
+        table5_markdown(cells, tags),
         "",
-        table5_summary(cells),
+        table5_summary(cells, tags=tags),
+        "",
+        "### The paper's effects (default reading)",
+        "",
+        table5_effects(cells),
+        "",
+        "## Table 5 with the declared two-parameter fit",
+        "",
+        f"Not the default: the same reading with d_F growing at `volume_loss.d_f_rate` times "
+        f"c_F's relative rate, {fitted}, both fitted on "
+        f"{', '.join(cal.TWO_PARAMETER_FIT_CELLS)} (constant f). The rate has no textual "
+        "basis (the paper applies 'this proportion' to c_F and d_F alike); it is offered as "
+        "a fit, with its own held-out score. Tags as above (F = its two fit cells).",
+        "",
+        table5_markdown(alt, alt_tags),
+        "",
+        table5_summary(alt, tags=alt_tags),
+        "",
+        table5_effects(alt),
         "",
         "## Appendix: stability (high C_w, P_mus,C = -A_mus)",
         "",

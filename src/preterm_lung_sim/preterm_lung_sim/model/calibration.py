@@ -68,6 +68,12 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "mid_follows": {"volume_loss": {"rule": "brown_ratio", "drive": "mid",
                                     "open_fraction": "f_rec", "gamma_update": "follows_closed"},
                     "lung": TABLE4_CURVE},
+    "ee_follows": {"volume_loss": {"rule": "brown_ratio", "drive": "ee",
+                                   "open_fraction": "f_rec", "gamma_update": "follows_closed"},
+                   "lung": TABLE4_CURVE},
+    "pip_mid": {"volume_loss": {"rule": "brown_pip", "drive": "mid", "open_fraction": "f_rec",
+                                "gamma_update": "follows_closed"},
+                "lung": TABLE4_CURVE},
     "pip_ei": {"volume_loss": {"rule": "brown_pip", "drive": "ei", "open_fraction": "f_rec",
                                "gamma_update": "follows_closed"},
                "lung": TABLE4_CURVE},
@@ -75,6 +81,45 @@ CANDIDATES: dict[str, dict[str, Any]] = {
                               "gamma_update": "follows_closed"},
               "lung": TABLE4_CURVE},
 }
+
+
+# ------------------------------------------------------------ bookkeeping
+#: The default reading (params.VolumeLoss, params.Lung): candidate name, free
+#: parameter and the cells it was fitted on. The candidates were compared on
+#: SELECTION_CELLS; every other Table 5 cell is held out.
+DEFAULT_CANDIDATE = "literal_ei"
+DEFAULT_FREE = ("gain",)
+DEFAULT_FIT_CELLS = ("s3",)
+SELECTION_CELLS = ("constant",)
+
+#: Declared two-parameter alternative (not the default): gain and d_f_rate fitted
+#: on these cells (``preterm-lung calibrate --candidates literal_ei --fit s3 s13
+#: --free gain,d_f_rate``), values recorded here.
+TWO_PARAMETER_FIT_CELLS = ("s3", "s13")
+TWO_PARAMETER_VALUES = {"gain": 0.0, "d_f_rate": 1.0}
+
+
+def cell_tags(fit_cells: Sequence[str] = DEFAULT_FIT_CELLS,
+              selection: Sequence[str] = SELECTION_CELLS) -> dict[Cell, str]:
+    """'fit' / 'selection' / 'held-out' for every Table 5 cell."""
+    fitted, selected = parse_cells(fit_cells), parse_cells(selection)
+    return {c: "fit" if c in fitted else "selection" if c in selected else "held-out"
+            for c in parse_cells(["all"])}
+
+
+def two_parameter_overrides() -> dict[str, Any]:
+    """Overrides of the declared two-parameter alternative (on top of the defaults)."""
+    return {"volume_loss": dict(TWO_PARAMETER_VALUES)}
+
+
+def describe_default() -> str:
+    """One line: the default reading's options and its fitted parameter."""
+    from .params import PatientParams
+
+    vl, lung = PatientParams().volume_loss, PatientParams().lung
+    return (f"rule {vl.rule}, drive {vl.drive}, open fraction {vl.open_fraction}, gamma update "
+            f"{vl.gamma_update}, d_f_rate {vl.d_f_rate:g}, c_F/d_F {lung.c_f_cmh2o:g}/"
+            f"{lung.d_f_cmh2o:g} cmH2O; gain {vl.gain:.4g} fitted")
 
 
 # ------------------------------------------------------------------ cells
@@ -156,7 +201,8 @@ def run_cells(cells: Sequence[Cell], overrides: dict[str, Any], cap: float,
         results = [_run_cell(jobs[i]) for i in order]
     else:
         results = list(pool.map(_run_cell, [jobs[i] for i in order]))
-    return {cells[i]: r for i, r in zip(order, results, strict=True)}
+    by_cell = {cells[i]: r for i, r in zip(order, results, strict=True)}
+    return {c: by_cell[c] for c in cells}
 
 
 def log_error(ttf: float | None, cell: Cell, cap: float) -> float:
@@ -178,10 +224,10 @@ class Fit:
 def fit(candidate: dict[str, Any], fit_cells: Sequence[Cell], free: Sequence[str] = ("gain",),
         start: dict[str, float] | None = None, cap: float = 3.0,
         pool: Executor | None = None) -> Fit:
-    """Least squares on log(TTF/paper) over ``fit_cells`` in log-parameter space.
+    """Fit the free parameters to log(TTF/paper) = 0 over ``fit_cells`` (log space).
 
-    One free parameter on one cell is a root (secant in log space, as TTF falls
-    monotonically with the gain); otherwise scipy's trust-region least squares.
+    One free parameter: secant root of the mean log error (TTF falls
+    monotonically with the gain). Two: scipy's trust-region least squares.
     """
     for name in free:
         if name not in FREE_PARAMETERS:
@@ -204,9 +250,12 @@ def fit(candidate: dict[str, Any], fit_cells: Sequence[Cell], free: Sequence[str
         ttf = run_cells(fit_cells, merge(candidate, free_overrides(values)), cap, pool)
         return [log_error(ttf[c], c, cap) for c in fit_cells]
 
-    if len(free) == 1 and len(fit_cells) == 1:
-        log_x = _secant_root(lambda v: residuals([v])[0], math.log(x0[free[0]]),
-                             *map(math.log, FREE_PARAMETERS[free[0]]))
+    if len(free) == 1:
+        # One cell: the exact root. Several: zero mean log error (geometric-mean ratio
+        # 1), the least-squares optimum when every log TTF has the same slope in
+        # log gain (TTF ~ 1/gain), found in a few secant steps.
+        log_x = _secant_root(lambda v: sum(residuals([v])) / len(fit_cells),
+                             math.log(x0[free[0]]), *map(math.log, FREE_PARAMETERS[free[0]]))
         logs = [log_x]
     else:
         from scipy.optimize import least_squares

@@ -61,6 +61,12 @@ class Volumes:
 class Lung:
     """Alveolar compliance curve V_A(P_el), Eqs (10)-(12), Table 2.
 
+    c_F/d_F = 0.125/0.5 cmH2O (Table 2 prints 0.1/0.4, the ratio and alpha =
+    -0.76 are the same): Tables 4-6 are reproduced with 0.5 (V_E 359.5 and
+    358.2 against 359.2 and 358.2, P_el(FRC) 0.954), and so are Table 5's TTF
+    ratios (docs/model.md, "d_F"). Set 0.1/0.4 for the printed values (the
+    authors' later parameter set).
+
     The recruitment offset alpha of Eq (12) is derived from beta (F_rec(0) =
     beta, Table 2) and re-derived whenever volume loss moves c_F, d_F, gamma
     (``alpha_from_beta`` true, the default), or is the constant ``alpha_value``
@@ -71,8 +77,8 @@ class Lung:
     k_per_cmh2o: float = 0.07
     beta: float = 0.01
     gamma: float = 1.0
-    c_f_cmh2o: float = 0.1
-    d_f_cmh2o: float = 0.4
+    c_f_cmh2o: float = 0.125
+    d_f_cmh2o: float = 0.5
     alpha_from_beta: bool = True
     alpha_value: float = 0.0
 
@@ -178,12 +184,12 @@ class VolumeLoss:
 
     enabled: bool = True
     rule: str = "brown_ratio"
-    drive: str = "mid"
+    drive: str = "ei"
     open_fraction: str = "f_rec"
-    gamma_update: str = "newly_closed"
+    gamma_update: str = "follows_closed"
     d_f_rate: float = 1.0
     brown_volume_ratio: float = 2.0
-    gain: float = 0.03138
+    gain: float = 0.07608
     permanent_closure_fraction: float = 0.0
     failure_volume_loss: float = 0.9
 

@@ -73,6 +73,21 @@ TABLE5: dict[str, Scenario] = {
 
 PERMANENT_CLOSURE_FRACTION = 0.1  # "10% permanently closed alveoli per breath"
 
+#: (no closure, 10% permanent closure) pairs; the paper's TTF ratio is 0.89-0.91
+#: in each ("time to failure is ~10% faster with the permanent collapse"). s11/s12
+#: is not one: the paper has them equal (0.83, 0.83).
+CLOSURE_PAIRS = (("s1", "s2"), ("s3", "s4"), ("s5", "s6"), ("s7", "s8"), ("s9", "s10"))
+
+#: Every ordering the paper's effects imply, as (a, b) with TTF(a) < TTF(b); each
+#: holds in all three columns of Table 5. High C_w fails sooner; braking, CPAP
+#: and earlier CPAP extend; permanent closure shortens.
+PAPER_ORDERINGS = (
+    ("s3", "s1"), ("s4", "s2"), ("s7", "s5"), ("s8", "s6"), ("s11", "s9"), ("s12", "s10"),
+    ("s1", "s5"), ("s3", "s7"), ("s2", "s6"), ("s4", "s8"),
+    ("s2", "s1"), ("s4", "s3"), ("s6", "s5"), ("s8", "s7"), ("s10", "s9"),
+    ("s1", "s9"), ("s2", "s10"), ("s3", "s11"), ("s4", "s12"), ("s11", "s13"), ("s13", "s14"),
+)
+
 
 def config_dir() -> Path:
     """The presets: repo-root config/ in a checkout, share/ in an install."""
