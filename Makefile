@@ -4,7 +4,7 @@ SHELL := /bin/bash
 VENV_PY := .venv/bin/python
 WITH_ROS := scripts/with_ros_env
 
-.PHONY: setup demo test lint reproduce bench
+.PHONY: setup demo test test-fast lint typecheck gate reproduce bench
 
 setup:
 	scripts/setup.sh
@@ -15,8 +15,18 @@ demo: setup
 test: setup
 	$(WITH_ROS) $(VENV_PY) -m pytest tests -q
 
+# Model, contract, runner and unit tests: no DDS, no ROS processes (under a minute).
+test-fast: setup
+	$(WITH_ROS) $(VENV_PY) -m pytest tests -q -m "not ros and not slow"
+
 lint:
 	@if [ -x .venv/bin/ruff ]; then .venv/bin/ruff check .; else ruff check .; fi
+
+typecheck: setup
+	$(WITH_ROS) .venv/bin/mypy
+
+# The developer gate .ci/run runs before the suite: ruff + mypy clean on src/.
+gate: setup lint typecheck
 
 reproduce: setup
 	$(WITH_ROS) .venv/bin/preterm-lung reproduce --out docs/reproduction.md

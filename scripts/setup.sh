@@ -76,7 +76,7 @@ if [[ ! -x "$PY" ]]; then
 fi
 
 # ---------------------------------------------------------------- pip
-HASH="$( { echo "mode=$MODE"; cat requirements.txt src/preterm_lung_sim/setup.py \
+HASH="$( { echo "mode=$MODE"; cat requirements.txt requirements-dev.txt src/preterm_lung_sim/setup.py \
           src/preterm_lung_sim/setup.cfg; } | sha256sum | cut -d' ' -f1)"
 if [[ -f "$STAMP" && "$(cat "$STAMP")" == "$HASH" ]]; then
     log "requirements unchanged (stamp ok); skipping pip"
@@ -93,6 +93,8 @@ else
         log "pip install -r requirements.txt"
         "$PY" -m pip install -q -r requirements.txt
     fi
+    log "pip install -r requirements-dev.txt (tests, lint, type check)"
+    "$PY" -m pip install -q -r requirements-dev.txt
     log "pip install -e src/preterm_lung_sim"
     "$PY" -m pip install -q --no-deps --no-build-isolation -e src/preterm_lung_sim
     echo "$HASH" > "$STAMP"

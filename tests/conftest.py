@@ -172,3 +172,17 @@ class BackgroundNode:
         self.executor.shutdown()
         self.node.destroy_node()
         self.context.try_shutdown()
+
+
+_ROS_MODULES = ("test_node_", "test_ros_", "test_recording_ros", "test_recording_node",
+                "test_trial")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Mark every test that starts DDS or ROS processes ``ros`` (``make test-fast`` skips
+    them): by module, or because it uses the ``ros_env`` / ``process_group`` fixtures."""
+    for item in items:
+        module = item.path.name if hasattr(item, "path") else ""
+        uses_ros = {"ros_env", "process_group"} & set(getattr(item, "fixturenames", ()))
+        if module.startswith(_ROS_MODULES) or uses_ros:
+            item.add_marker(pytest.mark.ros)

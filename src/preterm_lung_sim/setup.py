@@ -34,6 +34,7 @@ data_files = [
 _suites = _rel_glob("config/suites/*.yaml")
 if _suites:
     data_files.append(("share/" + package_name + "/config/suites", _suites))
+data_files.append(("share/" + package_name + "/launch", _rel_glob("launch/*.py")))
 _dds = _rel_glob("config/dds/*.xml")
 if _dds:
     data_files.append(("share/" + package_name + "/config/dds", _dds))

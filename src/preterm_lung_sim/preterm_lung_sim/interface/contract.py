@@ -287,6 +287,12 @@ def is_standard(name: str) -> bool:
     return name in STANDARD_PARAMETERS or name.startswith(STANDARD_PREFIXES)
 
 
+def check_standard(name: str, value: Any) -> None:
+    """rclpy's own parameters keep their types (``use_sim_time:=maybe`` is an error)."""
+    if name in STANDARD_PARAMETERS and not isinstance(value, bool):
+        raise ParameterError(f"parameter '{name}' = {value!r}: must be true or false")
+
+
 def node_parameter_names() -> frozenset[str]:
     """Names a parameter file may hold besides model parameters (node + standard)."""
     return frozenset(PATIENT_PARAM_BY_NAME) | STANDARD_PARAMETERS
@@ -298,6 +304,7 @@ def split_parameters(flat: dict[str, Any]) -> tuple[dict[str, Any], dict[str, An
     node: dict[str, Any] = {}
     for name, value in flat.items():
         if is_standard(name):
+            check_standard(name, value)
             continue
         if name in PATIENT_PARAM_BY_NAME:
             node[name] = value
@@ -313,3 +320,23 @@ def check_chunk_buffers(publish_rate_hz: float, chunk_s: float) -> None:
         raise ParameterError(
             f"parameters 'publish_rate_hz' x 'chunk_s' = {publish_rate_hz:g} x {chunk_s:g} = "
             f"{n:g} samples per chunk is above the allowed {MAX_SAMPLES_PER_CHUNK}")
+
+
+def markdown_tables() -> str:
+    """The README's topic and parameter tables, generated from this module."""
+    lines = ["| topic | type | dir | QoS (reliability, durability, depth) | unit / range | rate |",
+             "|---|---|---|---|---|---|"]
+    for t in TOPICS:
+        unit = t.unit + (f" [{t.value_range[0]:g}, {t.value_range[1]:g}]"
+                         if t.value_range else "")
+        q = t.qos
+        lines.append(f"| `{t.name}` | {t.msg_type.split('/')[-1]} | {t.direction} | "
+                     f"{q.reliability}, {q.durability}, {q.depth}: {q.why} | {unit} | {t.rate} |")
+    lines += ["", "| parameter | default | allowed | |", "|---|---|---|---|"]
+    for p in PATIENT_PARAMETERS:
+        default = str(p.default).lower() if isinstance(p.default, bool) else (
+            p.default if p.default != "" else '""')
+        allowed = p.allowed() if p.type in ("double", "choice") else p.type
+        when = "start only" if p.start_only else "run time"
+        lines.append(f"| `{p.name}` | `{default}` | {allowed} | {p.description} ({when}) |")
+    return "\n".join(lines)

@@ -73,10 +73,14 @@ class Event:
     value: Any  # seconds, {name: value}, or a command value
 
     def describe(self) -> str:
-        what = {"apnea_s": f"apnea of {self.value:g} s",
-                "set": ", ".join(f"{k} = {v}" for k, v in dict(self.value).items()),
-                "larynx_resistance_cmh2o_s_l": f"larynx resistance {self.value:g} cmH2O s/L",
-                "cpap_pressure_cmh2o": f"CPAP {self.value:g} cmH2O"}[self.kind]
+        if self.kind == "apnea_s":
+            what = f"apnea of {self.value:g} s"
+        elif self.kind == "set":
+            what = ", ".join(f"{k} = {v}" for k, v in dict(self.value).items())
+        elif self.kind == "larynx_resistance_cmh2o_s_l":
+            what = f"larynx resistance {self.value:g} cmH2O s/L"
+        else:
+            what = f"CPAP {self.value:g} cmH2O"
         return f"t = {self.at_s:g} s: {what}"
 
 
@@ -197,8 +201,6 @@ def load_scenario(spec: str | Mapping[str, Any] | None = None,
         raise ParameterError(f"scenario '{name}' is a directory: give a Table 5 row (s1..s14), "
                              "a preset or a scenario YAML file")
     if path.suffix.lower() in (".yaml", ".yml") or path.is_file():
-        if not path.is_file():
-            raise ParameterError(f"scenario file '{name}' does not exist")
         mapping = _document_mapping(read_yaml(path), name)
         return _from_mapping(mapping, name, overrides, variant, _depth, stem=path.stem)
     try:
@@ -245,8 +247,9 @@ def _from_mapping(mapping: dict[str, Any], source: str, overrides: Mapping[str, 
         model.update(flatten(params_block))
     model.update(dict(overrides or {}))
     horizon_s = base.horizon_s
-    if flat_top.get("horizon_h") is not None:
-        horizon_s = _number(f"{source}: horizon_h", flat_top["horizon_h"], 1e-6, 1e4) * 3600.0
+    if flat_top.get("horizon_h") is not None:  # 0 = none (as the node parameter)
+        horizon_h = _number(f"{source}: horizon_h", flat_top["horizon_h"], 0.0, 1e4)
+        horizon_s = horizon_h * 3600.0 if horizon_h > 0.0 else horizon_s
     events = base.events + parse_events(flat_top.get("events"), source)
     name = str(flat_top.get("name") or (stem if stem != "scenario" else base.name))
     scen = Scenario(name, base.params, horizon_s, tuple(sorted(events, key=lambda e: e.at_s)),

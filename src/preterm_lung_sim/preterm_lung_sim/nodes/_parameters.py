@@ -43,7 +43,7 @@ def _model_type(name: str) -> type:
 
 
 def _model_descriptor(name: str, value: Any) -> ParameterDescriptor:
-    desc = ParameterDescriptor(description=f"model parameter {name}")
+    desc = ParameterDescriptor(description=f"model parameter {name}", dynamic_typing=True)
     if name in RANGES:
         desc.additional_constraints = f"allowed {describe_range(name)}"
     elif name in CHOICES:
@@ -52,7 +52,9 @@ def _model_descriptor(name: str, value: Any) -> ParameterDescriptor:
 
 
 def _node_descriptor(spec: c.ParamSpec) -> ParameterDescriptor:
-    desc = ParameterDescriptor(description=spec.description, read_only=spec.start_only)
+    # dynamic typing: a wrong type is answered by the project's check (on-set), not rclpy's
+    desc = ParameterDescriptor(description=spec.description, read_only=spec.start_only,
+                               dynamic_typing=True)
     if spec.type in ("double", "choice"):
         desc.additional_constraints = f"allowed {spec.allowed()}"
     return desc

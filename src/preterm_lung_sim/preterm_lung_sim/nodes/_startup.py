@@ -1,11 +1,18 @@
-"""Start-up shared by the executables: rclpy initialisation with a one-line error."""
+"""Start-up shared by the executables: rclpy initialisation and node creation, one-line errors."""
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
+from typing import TypeVar
 
 import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.signals import SignalHandlerOptions
+
+from preterm_lung_sim.model.params import ParameterError
+
+N = TypeVar("N")
 
 
 def init_rclpy(args: list[str] | None, tag: str) -> bool:
@@ -17,3 +24,21 @@ def init_rclpy(args: list[str] | None, tag: str) -> bool:
               flush=True)
         return False
     return True
+
+
+def create_node(factory: Callable[[], N], tag: str,
+                extra: tuple[type[BaseException], ...] = ()) -> N | None:
+    """Build the node; None (one line on stderr, the caller exits 2) on an invalid parameter.
+
+    Covers the project's checks (ParameterError, ``extra``) and rclpy's own
+    type checks of its standard parameters (``-p use_sim_time:=maybe``).
+    """
+    try:
+        return factory()
+    except (ParameterError, InvalidParameterTypeException,
+            InvalidParameterValueException) as exc:
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"[{tag}] invalid parameter: {text}", file=sys.stderr, flush=True)
+    except extra as exc:
+        print(f"[{tag}] {exc}", file=sys.stderr, flush=True)
+    return None

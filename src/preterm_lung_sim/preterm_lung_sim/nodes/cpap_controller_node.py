@@ -8,9 +8,10 @@ command QoS), so a patient that starts or restarts later still gets it.  This
 is the paper's Table 5 intervention (simulations 9-14: 5 cmH2O CPAP once
 F_rec,EI < 0.9 / 0.95 / 0.97).
 
-Parameters: ``trigger_frec`` (default 0.9, in (0, 1]), ``cpap_cmh2o``
-(default 5.0, in [0, 30]), ``use_sim_time`` (default **true**: the node's
-clock follows the patient's ``/clock``; log stamps are simulated time).
+Parameters (:data:`..interface.contract.CONTROLLER_PARAMETERS`): ``trigger_frec``
+(default 0.9, in (0, 1]), ``cpap_cmh2o`` (default 5.0, in [0, 30]);
+``use_sim_time`` is rclpy's (default false, as every ROS node; the launch
+files and ``preterm-lung trial`` set it true so log stamps are simulated time).
 Invalid values stop the node at start (exit code 2) and are rejected at run
 time.  After handling each breath (and after publishing CPAP, if this breath
 triggered it) the node publishes ``breath_ack`` (std_msgs/UInt32, the breath
@@ -21,61 +22,40 @@ loop is closed at the breath boundary whatever the wall-clock latency.  A
 
 from __future__ import annotations
 
-import math
 import signal
 import sys
 import threading
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, UInt32
 
 from preterm_lung_msgs.msg import BreathMetrics
+from preterm_lung_sim.interface import contract
+from preterm_lung_sim.model.params import ParameterError
 
 from . import _qos
-from ._startup import init_rclpy
+from ._startup import create_node, init_rclpy
 
-DEFAULTS: dict[str, float] = {"trigger_frec": 0.9, "cpap_cmh2o": 5.0}
-RANGES: dict[str, tuple[float, float]] = {"trigger_frec": (0.0, 1.0), "cpap_cmh2o": (0.0, 30.0)}
-
-
-class ControllerParameterError(ValueError):
-    """An invalid controller parameter."""
-
-
-def check(name: str, value: Any) -> float:
-    """Validate a controller parameter."""
-    lo, hi = RANGES[name]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or not lo <= value <= hi \
-            or (name == "trigger_frec" and value == 0.0):
-        raise ControllerParameterError(f"parameter '{name}' = {value!r} is outside the allowed "
-                                       f"range {'(' if name == 'trigger_frec' else '['}"
-                                       f"{lo:g}, {hi:g}]")
-    return float(value)
+SPECS = {spec.name: spec for spec in contract.CONTROLLER_PARAMETERS}
 
 
 class CpapController(Node):
     """Apply CPAP once F_rec at end-inspiration drops below the trigger."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__("cpap_controller", **kwargs)
-        overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
-        if "use_sim_time" not in overrides:
-            self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
-        for name, default in DEFAULTS.items():
-            value = check(name, overrides.get(name, default))
-            lo, hi = RANGES[name]
-            desc = ParameterDescriptor(
-                description=f"{name}, allowed [{lo:g}, {hi:g}]", dynamic_typing=True,
-                floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
-            self.declare_parameter(name, value, desc, ignore_override=True)
-        self.trigger_frec = float(self.get_parameter("trigger_frec").value)
-        self.cpap_cmh2o = float(self.get_parameter("cpap_cmh2o").value)
+        super().__init__(contract.CONTROLLER_NODE_NAME, **kwargs)
+        for spec in SPECS.values():  # overrides are applied by rclpy, then checked here
+            desc = ParameterDescriptor(description=spec.description, dynamic_typing=True,
+                                       additional_constraints=f"allowed {spec.allowed()}")
+            self.declare_parameter(spec.name, spec.default, desc)
+        values = {n: s.check(self.get_parameter(n).value) for n, s in SPECS.items()}
+        self.trigger_frec = values["trigger_frec"]
+        self.cpap_cmh2o = values["cpap_cmh2o"]
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.triggered_at: float | None = None
         self.failure_logged = False
@@ -92,9 +72,9 @@ class CpapController(Node):
         values: dict[str, float] = {}
         try:
             for prm in params:
-                if prm.name in DEFAULTS:
-                    values[prm.name] = check(prm.name, prm.value)
-        except ControllerParameterError as exc:
+                if prm.name in SPECS:
+                    values[prm.name] = SPECS[prm.name].check(prm.value)
+        except ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.trigger_frec = values.get("trigger_frec", self.trigger_frec)
         self.cpap_cmh2o = values.get("cpap_cmh2o", self.cpap_cmh2o)
@@ -132,10 +112,8 @@ def main(args: list[str] | None = None) -> int:
     node: CpapController | None = None
     stop = threading.Event()
     try:
-        try:
-            node = CpapController()
-        except ControllerParameterError as exc:
-            print(f"[cpap_controller] invalid parameter: {exc}", file=sys.stderr, flush=True)
+        node = create_node(CpapController, "cpap_controller")
+        if node is None:
             return 2
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())

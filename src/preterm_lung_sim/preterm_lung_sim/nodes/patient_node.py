@@ -21,7 +21,7 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -40,7 +40,7 @@ from preterm_lung_sim.runner.runner import ERROR, OK, WARN, DiagnosticReport, Pa
 
 from . import _qos
 from ._parameters import NodeParameters
-from ._startup import init_rclpy
+from ._startup import create_node, init_rclpy
 
 _LEVELS = {OK: DiagnosticStatus.OK, WARN: DiagnosticStatus.WARN, ERROR: DiagnosticStatus.ERROR}
 _COLUMN = {name: i for i, name in enumerate(("t_s", "breath_index", *c.STATE_FIELDS))}
@@ -262,13 +262,8 @@ def main(args: list[str] | None = None) -> int:
     node: PatientNode | None = None
     thread: threading.Thread | None = None
     try:
-        try:
-            node = PatientNode()
-        except ParameterError as exc:
-            print(f"[patient] invalid parameter: {exc}", file=sys.stderr, flush=True)
-            return 2
-        except RecordingError as exc:
-            print(f"[patient] cannot record: {exc}", file=sys.stderr, flush=True)
+        node = create_node(PatientNode, "patient", (RecordingError,))
+        if node is None:
             return 2
         runner = node.runner
         for sig in (signal.SIGINT, signal.SIGTERM):

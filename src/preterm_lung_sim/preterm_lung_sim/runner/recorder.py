@@ -11,7 +11,7 @@ the bag holds everything up to the failure and is readable.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.recording.bag_writer import BagWriter, RecordingError
