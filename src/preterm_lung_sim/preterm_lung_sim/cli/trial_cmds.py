@@ -106,9 +106,13 @@ def options_from_args(args: argparse.Namespace) -> Any:
 
     _check(args)
     suite = load_suite(args.suite).select(args.scenarios).capped(args.max_horizon_h)
+    from preterm_lung_sim.trial.runner import REFERENCES
+
     if args.ros_run:
         exe = package_executable(*args.ros_run)
-        label = args.label or args.ros_run[1]
+        named = {v: k for k, v in REFERENCES.items()} if args.ros_run[0] == "preterm_lung_sim" \
+            else {}
+        label = args.label or named.get(args.ros_run[1], args.ros_run[1])
         controller = ControllerSpec(label, (str(exe),))
     else:
         spec = ControllerSpec.from_command("x", args.controller)
@@ -122,8 +126,6 @@ def options_from_args(args: argparse.Namespace) -> Any:
         label = args.label or re.sub(r"[^A-Za-z0-9_.-]", "_", name)[:64] or "controller"
         controller = ControllerSpec(label, spec.argv)
     refs = tuple(r.strip() for r in args.references.split(",") if r.strip())
-    from preterm_lung_sim.trial.runner import REFERENCES
-
     unknown = [r for r in refs if r not in REFERENCES]
     if unknown:
         raise CliError(f"--references: unknown reference '{unknown[0]}' (allowed: "

@@ -51,6 +51,7 @@ COMMAND_TOPICS = ("/cpap_pressure", "/larynx_resistance")
 ACK_TOPIC = "/breath_ack"
 OUTPUT_TOPICS = ("/breath", "/breath_waveform", "/state", "/alveolar_pressure",
                  "/pleural_pressure", "/flow", "/volume")
+STALE_WAIT_S = 25.0  # wall: for nodes left in a bed's domain to disappear
 SUBSCRIPTION_GRACE_S = 5.0  # wall: a command publisher but no reader of the patient yet
 
 
@@ -132,11 +133,13 @@ class BedResult:
     domain_id: int
     status: str = "pending"  # failed | horizon | fault | interrupted | not_run
     fault: Fault | None = None
-    notes: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # deterministic (part of the scorecard)
+    wall_notes: list[str] = field(default_factory=list)  # wall-clock dependent (timing)
     wall_s: float = 0.0
     sim_s: float = 0.0
     lockstep: bool = False
     controller_exit: int | None = None
+    pids: list[int] = field(default_factory=list)  # patient, controller (process group ids)
 
 
 def child_env(base: dict[str, str] | None, domain_id: int) -> dict[str, str]:
@@ -346,6 +349,7 @@ class Bed:
             if monitor is not None:
                 monitor.close()
             result.wall_s = time.monotonic() - self.t0
+            result.pids = [p.pid for p in self.procs]
             for proc in self.procs[1:2]:
                 result.controller_exit = proc.returncode
         return result
@@ -357,9 +361,13 @@ class Bed:
     def _run(self, monitor: Monitor, result: BedResult, bag: Path) -> None:
         cfg = self.config
         # an unrelated participant (a stale node, another user) would confuse readiness
+        # (e.g. a crashed controller's participant until its DDS lease expires): wait a bit
+        end = time.monotonic() + STALE_WAIT_S
+        while monitor.foreign_nodes() and time.monotonic() < end and not self.stop.is_set():
+            time.sleep(0.1)
         foreign = monitor.foreign_nodes()
         if foreign:
-            result.notes.append(f"domain {self.domain_id} already had nodes {foreign}")
+            result.wall_notes.append(f"domain {self.domain_id} still had nodes {foreign}")
         patient = self._start(self.patient_argv(bag), "patient.log")
         try:  # started together: the patient waits paused, both import in parallel
             ctrl = self._start(self.controller_argv(), "controller.log")

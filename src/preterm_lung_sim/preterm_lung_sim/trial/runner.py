@@ -303,7 +303,9 @@ def build_scorecard(opts: TrialOptions, controllers: list[ControllerSpec],
                   "wall_s": round(results[(s.name, c.label)].wall_s, 2),
                   "sim_s_seen": round(results[(s.name, c.label)].sim_s, 1),
                   "real_time_factor": round(results[(s.name, c.label)].sim_s
-                                            / max(results[(s.name, c.label)].wall_s, 1e-9), 1)}
+                                            / max(results[(s.name, c.label)].wall_s, 1e-9), 1),
+                  "notes": results[(s.name, c.label)].wall_notes,
+                  "pids": results[(s.name, c.label)].pids}
                  for s, c in beds if (s.name, c.label) in results],
     }
     return {
