@@ -50,6 +50,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "default); free: the patient runs at --rtf")
     p.add_argument("--rtf", type=float, default=100.0,
                    help="free mode: real-time factor (0 = as fast as possible; default 100)")
+    p.add_argument("--publish-mode", choices=("breaths", "samples"), default="breaths",
+                   help="the patient's publish_mode: breaths (fast; default) or samples "
+                        "(100 Hz streams, for controllers that read state/flow/...)")
+    p.add_argument("--waveforms", action="store_true",
+                   help="breaths mode: also one breath_waveform message per breath")
     p.add_argument("--base-domain-id", type=int, default=DEFAULT_BASE_DOMAIN_ID,
                    help=f"bed k runs in ROS_DOMAIN_ID base + k mod span (default "
                         f"{DEFAULT_BASE_DOMAIN_ID})")
@@ -135,7 +140,8 @@ def options_from_args(args: argparse.Namespace) -> Any:
     out = args.out or Path("trials") / (
         f"{controller.label}-{dt.datetime.now(dt.UTC).strftime('%Y%m%dT%H%M%SZ')}")
     bed = BedConfig(mode=args.mode, rtf=args.rtf, start_timeout_s=args.start_timeout_s,
-                    max_wall_s=args.max_wall_s)
+                    max_wall_s=args.max_wall_s, publish_mode=args.publish_mode,
+                    breath_waveforms=args.waveforms)
     return TrialOptions(suite=suite, controller=controller, out_dir=out, references=refs,
                         jobs=args.jobs, base_domain_id=args.base_domain_id,
                         domain_span=args.domain_span, bed=bed,
