@@ -67,6 +67,8 @@ def test_disk_full_mid_run_leaves_a_readable_bag(ros_env: dict[str, str],
         assert analysed.returncode == 0, analysed.stderr
         got = json.loads(analysed.stdout)
         assert got["breaths"] > 500 and got["lost_spans"] == []
+        assert got["truncated"] is False  # finalised: summary and footer after the last chunk
+        assert "the bag was finalised with the data up to" in line
         assert got["metadata"]["parameters"]
 
 

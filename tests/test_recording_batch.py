@@ -349,3 +349,40 @@ def test_disk_full_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     monkeypatch.setattr(McapFileWriter, "_write", failing_write)
     with pytest.raises(RecordingError, match="No space left on device"):
         record_run(Patient(S3), tmp_path / "enospc", max_hours=0.1, chunk_s=5.0)
+    # not even the summary fits: the file ends cleanly at the last complete chunk
+    from preterm_lung_sim.recording.bag_reader import open_bag
+
+    monkeypatch.undo()
+    bag = open_bag(tmp_path / "enospc")
+    assert bag.truncated and not bag.gaps
+    assert bag.metadata["parameters"]  # what was complete before the disk filled
+
+
+def test_disk_full_salvage_finishes_the_file(tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """ENOSPC in the middle of a chunk: cut back to the last chunk and write the summary."""
+    import errno
+
+    from preterm_lung_sim.recording.bag_reader import open_bag
+    from preterm_lung_sim.recording.mcap_writer import McapFileWriter
+
+    original = McapFileWriter.close_chunk
+    calls = {"n": 0}
+
+    def failing_close(self: McapFileWriter) -> None:
+        if self._chunk_messages:
+            calls["n"] += 1
+            if calls["n"] == 6:  # the sixth chunk hits a full disk half-way through
+                self._stream.write(b"\x06partial chunk bytes")
+                raise OSError(errno.ENOSPC, "No space left on device")
+        original(self)
+
+    monkeypatch.setattr(McapFileWriter, "close_chunk", failing_close)
+    with pytest.raises(RecordingError, match="the bag was finalised with the data up to"):
+        record_run(Patient(S3), tmp_path / "full", max_hours=0.1, chunk_s=5.0)
+    monkeypatch.undo()
+    bag = open_bag(tmp_path / "full")
+    assert not bag.truncated and not bag.gaps  # a complete file with summary and footer
+    times = [t for _, _, t, _ in bag.raw_messages(["/breath"])]
+    assert times and times == sorted(times)
+    assert not (tmp_path / "full" / ".metadata.yaml.tmp").exists()

@@ -9,10 +9,17 @@ bytes plus its message index, see :mod:`.mcap_writer`); only small per-chunk
 index entries accumulate.  Every ``flush_interval_s`` of wall time the open
 chunk is closed, written and ``fsync``'d, and ``metadata.yaml`` is refreshed,
 so a killed recorder loses at most that interval.
+
+A full disk (``ENOSPC``, ``EDQUOT``, ``EFBIG``) stops the recording but does
+not leave a broken file: the MCAP file is cut back to the last complete
+chunk, its summary and footer are written into the space that frees, and
+:class:`RecordingError` says so (if even that does not fit, the file ends
+cleanly at the last complete chunk, readable as a truncated bag).
 """
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
 import os
@@ -32,6 +39,7 @@ from .mcap_writer import McapFileWriter
 from .qos import default_qos, dump_profiles, parse_profiles
 
 ROSBAG2_METADATA_VERSION = 9
+_SPACE_ERRORS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
 _COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": "", "": ""}
 
 
@@ -125,6 +133,9 @@ class BagWriter:
         self._dirty = False
         self._flush_error: RecordingError | None = None
         self._stop_flusher = threading.Event()
+        self._checkpoint: tuple | None = None  # state after the last complete chunk
+        self._checkpoint_chunks = 0
+        self.salvaged: str | None = None  # set when a full disk stopped the recording
         self._stream = self._create_file()
         self._writer = McapFileWriter(
             self._stream,
@@ -183,9 +194,87 @@ class BagWriter:
         try:
             return action()
         except OSError as exc:
-            raise RecordingError(
-                f"cannot write bag {self.mcap_path}: {exc.strerror or exc}"
-            ) from None
+            raise self._io_error(exc) from None
+
+    def _io_error(self, exc: OSError) -> RecordingError:
+        """The RecordingError for a failed write; on a full disk, finalise what was written."""
+        text = f"cannot write bag {self.mcap_path}: {exc.strerror or exc}"
+        if exc.errno in _SPACE_ERRORS and self._checkpoint is not None and not self._closed:
+            text += "; " + self._salvage()
+        return RecordingError(text)
+
+    def _take_checkpoint(self) -> None:
+        """Remember the state after a complete chunk (everything before it is in the file)."""
+        self._checkpoint = (
+            self._writer.checkpoint(),
+            {name: info.count for name, info in self._topics.items()},
+            self._count,
+            self._start_ns,
+            self._end_ns,
+        )
+        self._checkpoint_chunks = self._writer.chunk_count
+
+    def _after_write(self) -> None:
+        """A chunk was closed by this write: push it to the file and checkpoint there."""
+        if self._writer.chunk_count != self._checkpoint_chunks:
+            self._guard(self._stream.flush)
+            self._take_checkpoint()
+
+    def _salvage(self) -> str:
+        """Disk full: cut the file back to the last complete chunk and finish it there."""
+        writer_state, counts, count, start_ns, end_ns = self._checkpoint  # type: ignore[misc]
+        good = writer_state[0]
+        self._closed = True
+        self._stop_flusher.set()
+        old = self._stream
+        try:
+            fd = os.open(self.mcap_path, os.O_WRONLY)
+        except OSError:
+            return "recording stopped (the bag keeps what was written)"
+        try:  # the old stream's buffer must never reach the file again
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, old.fileno())
+            os.close(devnull)
+            old.close()
+        except (OSError, ValueError):
+            pass
+        stream = os.fdopen(fd, "wb")
+        self._stream = stream
+        for info in self._topics.values():
+            info.count = counts.get(info.name, 0)
+        self._count, self._start_ns, self._end_ns = count, start_ns, end_ns
+        kept = "" if end_ns is None else f" up to {end_ns * 1e-9:.1f} s simulated time"
+        try:
+            os.ftruncate(fd, good)
+            stream.seek(good)
+            self._writer.restore(writer_state)
+            self._writer.replace_stream(stream)
+            self._writer.finish()
+            stream.flush()
+            os.fsync(fd)
+            result = f"recording stopped; the bag was finalised with the data{kept}"
+        except OSError:
+            try:  # not even the summary fits: end cleanly at the last complete chunk
+                stream.flush()
+            except OSError:
+                pass
+            try:
+                os.ftruncate(fd, good)
+                os.fsync(fd)
+            except OSError:
+                pass
+            result = f"recording stopped; the bag keeps the data{kept} (no summary: truncated)"
+        finally:
+            try:
+                stream.close()
+            except OSError:
+                pass
+        self.salvaged = result
+        try:
+            self._write_metadata_yaml()
+        except RecordingError:
+            pass  # the previous metadata.yaml stays
+        return result
 
     def __enter__(self) -> Self:
         return self
@@ -257,15 +346,14 @@ class BagWriter:
             try:
                 self._writer.add_message(info.channel_id, info.count, log_time_ns, publish, data)
             except OSError as exc:
-                raise RecordingError(
-                    f"cannot write bag {self.mcap_path}: {exc.strerror or exc}"
-                ) from None
+                raise self._io_error(exc) from None
             info.count += 1
             self._count += 1
             if self._start_ns is None or log_time_ns < self._start_ns:
                 self._start_ns = log_time_ns
             if self._end_ns is None or log_time_ns > self._end_ns:
                 self._end_ns = log_time_ns
+            self._after_write()
             if time.monotonic() - self._last_flush >= self.flush_interval_s:
                 self.flush()
 
@@ -300,6 +388,7 @@ class BagWriter:
                 self._start_ns = lo if self._start_ns is None else min(self._start_ns, lo)
                 self._end_ns = hi if self._end_ns is None else max(self._end_ns, hi)
         self._guard(lambda: self._writer.add_block(records, index))
+        self._after_write()
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
             self.flush()
 
@@ -340,6 +429,7 @@ class BagWriter:
         self._guard(self._writer.close_chunk)
         self._guard(self._stream.flush)
         self._guard(lambda: os.fsync(self._stream.fileno()))
+        self._take_checkpoint()
         self._write_metadata_yaml()
         self._last_flush = time.monotonic()
         self._dirty = False
@@ -364,7 +454,8 @@ class BagWriter:
                 self._stream.close()
             except OSError:
                 pass
-            self._write_metadata_yaml()
+            if self.salvaged is None:  # (a salvaged bag has written its metadata.yaml)
+                self._write_metadata_yaml()
 
     @property
     def closed(self) -> bool:

@@ -277,6 +277,47 @@ class McapFileWriter:
         self._end = self._chunk_end if self._end is None else max(self._end, self._chunk_end)
         self._reset_chunk()
 
+    # ---------------------------------------------------------- checkpoints
+    def checkpoint(self) -> tuple:
+        """State after the last complete chunk (call right after :meth:`close_chunk`).
+
+        With :meth:`restore` a writer whose stream failed mid-chunk (disk full)
+        can return to this point, and the caller can truncate the file to
+        ``checkpoint()[0]`` and still :meth:`finish` a valid file.
+        """
+        return (
+            self._pos,
+            len(self._chunk_indexes),
+            len(self._metadata_indexes),
+            self._metadata_count,
+            dict(self._channel_counts),
+            self._message_count,
+            self._start,
+            self._end,
+        )
+
+    def restore(self, state: tuple) -> None:
+        """Return to a :meth:`checkpoint`; the open chunk is dropped."""
+        pos, n_chunks, n_meta, meta_count, counts, messages, start, end = state
+        self._pos = pos
+        del self._chunk_indexes[n_chunks:]
+        del self._metadata_indexes[n_meta:]
+        self._metadata_count = meta_count
+        self._channel_counts = defaultdict(int, counts)
+        self._message_count = messages
+        self._start, self._end = start, end
+        self._finished = False
+        self._reset_chunk()
+
+    def replace_stream(self, stream: BinaryIO) -> None:
+        """Continue on another stream (positioned at the current offset)."""
+        self._stream = stream
+
+    @property
+    def chunk_count(self) -> int:
+        """Chunks written so far."""
+        return len(self._chunk_indexes)
+
     @property
     def buffered_bytes(self) -> int:
         """Uncompressed bytes in the open chunk."""
