@@ -26,14 +26,26 @@ def init_rclpy(args: list[str] | None, tag: str) -> bool:
     return True
 
 
+def probe_standard_parameters(name: str) -> None:
+    """Let rclpy check its own parameters (``use_sim_time``) on a short-lived node.
+
+    A node that declares its overrides automatically would otherwise get rclpy's
+    multi-line complaint logged before the project's one-line message.
+    """
+    probe = rclpy.create_node(name)
+    probe.destroy_node()
+
+
 def create_node(factory: Callable[[], N], tag: str,
-                extra: tuple[type[BaseException], ...] = ()) -> N | None:
+                extra: tuple[type[BaseException], ...] = (), probe: str = "") -> N | None:
     """Build the node; None (one line on stderr, the caller exits 2) on an invalid parameter.
 
     Covers the project's checks (ParameterError, ``extra``) and rclpy's own
     type checks of its standard parameters (``-p use_sim_time:=maybe``).
     """
     try:
+        if probe:
+            probe_standard_parameters(probe)
         return factory()
     except (ParameterError, InvalidParameterTypeException,
             InvalidParameterValueException) as exc:

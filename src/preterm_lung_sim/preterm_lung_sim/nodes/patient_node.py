@@ -19,8 +19,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -32,28 +31,18 @@ from std_srvs.srv import SetBool, Trigger
 
 from preterm_lung_msgs.msg import BreathMetrics, BreathWaveform, RespiratoryState
 from preterm_lung_sim.interface import contract as c
-from preterm_lung_sim.model.breath_loop import METRIC_NAMES
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.recording.bag_writer import RecordingError
 from preterm_lung_sim.runner.recorder import NodeRecorder
-from preterm_lung_sim.runner.runner import ERROR, OK, WARN, DiagnosticReport, PatientRunner
+from preterm_lung_sim.runner.runner import OK, WARN, DiagnosticReport, PatientRunner
 
+from . import _messages as m
 from . import _qos
 from ._parameters import NodeParameters
 from ._startup import create_node, init_rclpy
 
-_LEVELS = {OK: DiagnosticStatus.OK, WARN: DiagnosticStatus.WARN, ERROR: DiagnosticStatus.ERROR}
-_COLUMN = {name: i for i, name in enumerate(("t_s", "breath_index", *c.STATE_FIELDS))}
-_WAVE_FIELDS = [f for f in BreathWaveform.get_fields_and_field_types()
-                if f not in ("header", "breath_index", "sample_period_s", "t_s")]
 SPIN_SLICE_S = 0.1
 GIL_SWITCH_S = 0.0005  # let the executor thread in quickly when r = 0
-
-
-def stamp(t_s: float) -> Time:
-    """Simulated seconds -> builtin_interfaces/Time."""
-    ns = round(t_s * 1e9)
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 class PatientNode(Node):
@@ -99,15 +88,13 @@ class PatientNode(Node):
 
     # ------------------------------------------------------------ interfaces
     def _make_interfaces(self) -> None:
-        self.pub_float = {name: self.create_publisher(Float64, name, _qos.topic_qos(name))
-                          for name in c.FLOAT_STREAMS}
-        self.pub_state = self.create_publisher(RespiratoryState, "state", _qos.STREAM_QOS)
-        self.pub_breath = self.create_publisher(BreathMetrics, "breath", _qos.BREATH_QOS)
-        self.pub_wave = self.create_publisher(BreathWaveform, "breath_waveform",
-                                              _qos.WAVEFORM_QOS)
-        self.pub_clock = self.create_publisher(Clock, self.clock_topic, _qos.CLOCK_QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics",
-                                              _qos.DIAGNOSTICS_QOS)
+        types = {c.FLOAT64: Float64, c.RESPIRATORY_STATE: RespiratoryState,
+                 c.BREATH_METRICS: BreathMetrics, c.BREATH_WAVEFORM: BreathWaveform,
+                 c.CLOCK: Clock, c.DIAGNOSTIC_ARRAY: DiagnosticArray}
+        self._pubs = {t.name: self.create_publisher(
+            types[t.msg_type], self.clock_topic if t.name == "clock" else t.name,
+            _qos.profile(t.qos)) for t in c.TOPICS if t.direction == "out"}
+        self._encoder = m.SampleEncoder()
         self._seen: dict[tuple[str, int], None] = {}
         for name in c.COMMAND_TOPICS:  # latched and default-QoS publishers alike
             for qos in (_qos.COMMAND_QOS, _qos.COMMAND_VOLATILE_QOS):
@@ -119,7 +106,6 @@ class PatientNode(Node):
         self._ack_topic = self.resolve_topic_name("breath_ack")
         self.create_service(Trigger, "reset", self._on_reset)
         self.create_service(SetBool, "pause", self._on_pause)
-        self._state_msg, self._float_msg, self._clock_msg = RespiratoryState(), Float64(), Clock()
 
     def _command_cb(self, name: str) -> Any:
         def callback(msg: Float64, info: Any) -> None:
@@ -159,58 +145,27 @@ class PatientNode(Node):
             self.recorder = None
 
     def samples(self, rows: np.ndarray, offset_s: float, clock: bool) -> None:
-        msg, fmsg, cmsg = self._state_msg, self._float_msg, self._clock_msg
-        streams = [(self.pub_float[n], _COLUMN[col]) for n, col in c.FLOAT_STREAMS.items()]
-        for row in rows.tolist():
-            t = offset_s + row[0]
-            st = stamp(t)
-            for pub, col in streams:
-                fmsg.data = row[col]
-                self._emit(pub, fmsg, t)
-            msg.header.stamp = st
-            msg.breath_index = int(row[1])
-            for field, value in zip(c.STATE_FIELDS, row[2:], strict=True):
-                setattr(msg, field, value)
-            self._emit(self.pub_state, msg, t)
-            if clock:
-                cmsg.clock = st
-                self._emit(self.pub_clock, cmsg, t)
+        pubs = self._pubs
+        for name, msg, t in self._encoder.messages(rows, offset_s, clock):
+            self._emit(pubs[name], msg, t)
 
     def breaths(self, rows: np.ndarray, offset_s: float,
                 waveforms: list[np.ndarray] | None) -> None:
         for i, row in enumerate(rows.tolist()):
-            msg = BreathMetrics()
-            for field, value in zip(METRIC_NAMES, row, strict=True):
-                setattr(msg, field, int(value) if field == "breath_index" else
-                        bool(value) if field in ("apnea", "failed") else value)
-            t_end = offset_s + msg.start_time_s + msg.duration_s
-            msg.header.stamp = stamp(t_end)
-            self._emit(self.pub_breath, msg, t_end)
+            msg, t_end = m.breath_message(row, offset_s)
+            self._emit(self._pubs["breath"], msg, t_end)
             if waveforms is not None and i == len(rows) - 1:
-                self._emit(self.pub_wave, self._waveform(msg, waveforms[0], offset_s), t_end)
-
-    def _waveform(self, breath: BreathMetrics, rows: np.ndarray, offset_s: float) -> Any:
-        wave = BreathWaveform(breath_index=breath.breath_index,
-                              sample_period_s=1.0 / self.runner.settings.publish_rate_hz)
-        wave.header.stamp = breath.header.stamp
-        wave.t_s = (rows[:, 0] + offset_s).tolist()
-        for field in _WAVE_FIELDS:
-            setattr(wave, field, rows[:, _COLUMN[field]].tolist())
-        return wave
+                period = 1.0 / self.runner.settings.publish_rate_hz
+                self._emit(self._pubs["breath_waveform"],
+                           m.waveform_message(msg, waveforms[0], offset_s, period), t_end)
 
     def clock(self, t_s: float) -> None:
-        self._clock_msg.clock = stamp(t_s)
-        self._emit(self.pub_clock, self._clock_msg, t_s)
+        self._encoder.clock.clock = m.stamp(t_s)
+        self._emit(self._pubs["clock"], self._encoder.clock, t_s)
 
     def diagnostics(self, report: DiagnosticReport) -> None:
-        fqn = self.get_fully_qualified_name()
-        status = DiagnosticStatus(
-            level=_LEVELS[report.level], name=f"{fqn}: simulation", message=report.message,
-            hardware_id=f"virtual_preterm_patient:{fqn}",
-            values=[KeyValue(key=k, value=v) for k, v in report.values.items()])
-        arr = DiagnosticArray(status=[status])
-        arr.header.stamp = stamp(report.sim_time_s)
-        self._emit(self.pub_diag, arr, report.sim_time_s)
+        arr = m.diagnostic_array(report, self.get_fully_qualified_name())
+        self._emit(self._pubs["/diagnostics"], arr, report.sim_time_s)
 
     def command(self, name: str, value: float, t_s: float) -> None:
         if self.recorder is not None:
@@ -262,7 +217,7 @@ def main(args: list[str] | None = None) -> int:
     node: PatientNode | None = None
     thread: threading.Thread | None = None
     try:
-        node = create_node(PatientNode, "patient", (RecordingError,))
+        node = create_node(PatientNode, "patient", (RecordingError,), probe=c.PATIENT_NODE_NAME)
         if node is None:
             return 2
         runner = node.runner
