@@ -177,3 +177,22 @@ def test_scenario_resolver_forms(tmp_path: Path) -> None:
         load_scenario(str(tmp_path))
     with pytest.raises(ParameterError, match="unknown scenario 'nope'"):
         load_scenario("nope")
+
+
+def test_parameter_files_that_give_the_node_nothing_are_named(tmp_path: Path) -> None:
+    from preterm_lung_sim.nodes._startup import parameter_file_warnings
+
+    files = {"empty": "", "wild_empty": "/**: {}\n",
+             "other": "/other:\n  ros__parameters:\n    a: 1\n",
+             "mine": "/bed1/patient:\n  ros__parameters:\n    real_time_factor: 2.0\n",
+             "wild": "/**:\n  ros__parameters:\n    real_time_factor: 2.0\n",
+             "star": "/*/patient:\n  ros__parameters:\n    chunk_s: 0.02\n"}
+    warned = {}
+    for name, text in files.items():
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(text)
+        warned[name] = parameter_file_warnings(["--ros-args", "--params-file", str(path)],
+                                               "/bed1/patient")
+    assert all(warned[k] for k in ("empty", "wild_empty", "other")), warned
+    assert not any(warned[k] for k in ("mine", "wild", "star")), warned
+    assert "running on defaults" in warned["other"][0] and "/other" in warned["other"][0]

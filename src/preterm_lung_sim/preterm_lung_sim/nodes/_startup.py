@@ -54,3 +54,39 @@ def create_node(factory: Callable[[], N], tag: str,
     except extra as exc:
         print(f"[{tag}] {exc}", file=sys.stderr, flush=True)
     return None
+
+
+def _matches(pattern: str, fq_name: str) -> bool:
+    """rcl's node-name pattern match in parameter files (``/**``, ``/*/patient``, ``patient``)."""
+    import re
+
+    pat = pattern if pattern.startswith("/") else "/" + pattern
+    regex = re.escape(pat).replace(r"/\*\*", "(/.*)?").replace(r"\*\*", ".*")
+    regex = regex.replace(r"\*", "[^/]*")
+    return re.fullmatch(regex, fq_name) is not None
+
+
+def parameter_file_warnings(args: list[str], fq_name: str) -> list[str]:
+    """Warnings for ``--params-file`` files that give this node nothing.
+
+    rcl silently applies no parameters from an empty file, a ``/**: {}`` file or
+    a file addressed to another node; the node then runs on its defaults.  The
+    node keeps that behaviour (a file may serve several nodes) but says so.
+    """
+    import yaml
+
+    files = [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--params-file"]
+    out = []
+    for path in files:
+        try:
+            with open(path, encoding="utf-8") as fh:
+                doc = yaml.safe_load(fh)
+        except (OSError, ValueError, yaml.YAMLError):
+            continue  # rcl has already refused an unreadable file
+        entries = doc if isinstance(doc, dict) else {}
+        mine = [body for key, body in entries.items() if _matches(str(key), fq_name)]
+        if not any(isinstance(b, dict) and b.get("ros__parameters") for b in mine):
+            names = ", ".join(map(str, entries)) or "none"
+            out.append(f"parameter file {path} has no parameters for {fq_name} "
+                       f"(entries: {names}): running on defaults")
+    return out

@@ -39,7 +39,7 @@ from preterm_lung_sim.runner.runner import OK, WARN, DiagnosticReport, PatientRu
 from . import _messages as m
 from . import _qos
 from ._parameters import NodeParameters
-from ._startup import create_node, init_rclpy
+from ._startup import create_node, init_rclpy, parameter_file_warnings
 
 SPIN_SLICE_S = 0.1
 GIL_SWITCH_S = 0.0005  # let the executor thread in quickly when r = 0
@@ -221,6 +221,9 @@ def main(args: list[str] | None = None) -> int:
         if node is None:
             return 2
         runner = node.runner
+        for warning in parameter_file_warnings(list(args if args is not None else sys.argv),
+                                               node.get_fully_qualified_name()):
+            node.get_logger().warning(warning)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: runner.request_stop())
         sys.setswitchinterval(GIL_SWITCH_S)
