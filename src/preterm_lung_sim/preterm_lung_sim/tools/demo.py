@@ -270,7 +270,8 @@ def main(argv: list[str] | None = None) -> int:
                    "-p", f"breath_sync:={'false' if args.no_lockstep else 'true'}",
                    "-p", f"record_path:={bag}"]
     ctrl_cmd = [str(executable("cpap_controller_node")), "--ros-args",
-                "-p", f"trigger_frec:={args.trigger}", "-p", "cpap_cmh2o:=5.0"]
+                "-p", f"trigger_frec:={args.trigger}", "-p", "cpap_cmh2o:=5.0",
+                "-p", "use_sim_time:=true"]
     print(f"demo: ROS_DOMAIN_ID={domain}, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST")
     print("demo: " + " ".join(Path(c).name if i == 0 else c for i, c in enumerate(ctrl_cmd)))
     print("demo: " + " ".join(Path(c).name if i == 0 else c for i, c in enumerate(patient_cmd)))
