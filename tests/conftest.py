@@ -178,11 +178,19 @@ _ROS_MODULES = ("test_node_", "test_ros_", "test_recording_ros", "test_recording
                 "test_trial")
 
 
+#: Whole modules that run long simulations or process pools (``make test`` runs them).
+_SLOW_MODULES = ("test_cohort_dask", "test_model_later_code", "test_model_table5",
+                 "test_model_calibration")
+
+
 def pytest_collection_modifyitems(config, items) -> None:
     """Mark every test that starts DDS or ROS processes ``ros`` (``make test-fast`` skips
-    them): by module, or because it uses the ``ros_env`` / ``process_group`` fixtures."""
+    them): by module, or because it uses the ``ros_env`` / ``process_group`` fixtures;
+    and the long-running modules ``slow``."""
     for item in items:
         module = item.path.name if hasattr(item, "path") else ""
         uses_ros = {"ros_env", "process_group"} & set(getattr(item, "fixturenames", ()))
         if module.startswith(_ROS_MODULES) or uses_ros:
             item.add_marker(pytest.mark.ros)
+        if module.startswith(_SLOW_MODULES):
+            item.add_marker(pytest.mark.slow)
