@@ -181,3 +181,37 @@ def test_batch_rows_carry_ids_and_sampled_values() -> None:
     assert (frame["status"] == "ok").all() and frame["censored"].all()  # 36 s horizon
     assert (frame["observed_s"] >= 36.0 - 1e-6).all()
     assert (frame["breaths"] > 30).all() and frame["vt_start_ml"].gt(0).all()
+
+
+def test_relative_distributions_scale_each_arm_and_are_range_checked(tmp_path: Path) -> None:
+    m = mapping()
+    m["arms"] = {"high": {"scenario": "s3"}, "low": {"scenario": "s1"}}
+    m["distributions"] = {"chest_wall.d_w_cmh2o": {"type": "uniform", "low": 0.8, "high": 1.2,
+                                                   "relative": True}}
+    spec = spec_from_mapping(m)
+    unit = design(spec)
+    assert unit.min() >= 0.8 and unit.max() <= 1.2  # multipliers
+    high, low = spec.arm_values(0, unit)[:, 0], spec.arm_values(1, unit)[:, 0]
+    d_w = {a.name: a.base.chest_wall.d_w_cmh2o for a in spec.arms}  # 0.48 and 2.4 presets
+    assert np.allclose(high, unit[:, 0] * d_w["high"]) and np.allclose(low, unit[:, 0] * d_w["low"])
+    m["distributions"]["chest_wall.d_w_cmh2o"]["high"] = 50.0  # 2.4 x 50 > 100
+    with pytest.raises(ParameterError, match=r"x50 of arm 'low' value 2.4 = 120 is outside"):
+        spec_from_mapping(m)
+    m["distributions"] = {"chest_wall.c_w_cmh2o": {"type": "uniform", "low": 0.8, "high": 1.2,
+                                                   "relative": True}}
+    with pytest.raises(ParameterError, match="whose value is 0"):
+        spec_from_mapping(m)
+
+
+def test_export_patient_yaml_rebuilds_the_row_parameters(tmp_path: Path) -> None:
+    from preterm_lung_sim.cli.cohort_cmds import export_patient
+    from preterm_lung_sim.model.scenarios import scenario_from_file
+
+    spec = load_cohort(REPO / "config" / "cohorts" / "high_cw_variability.yaml")
+    pid = spec.patients + 5  # second arm (CPAP), sample 5
+    path = tmp_path / "p.yaml"
+    path.write_text(export_patient(spec, pid))
+    values = spec.arm_values(1, design(spec))[5]
+    expected = spec.arms[1].params(dict(zip(spec.parameter_names, map(float, values),
+                                            strict=True)))
+    assert scenario_from_file(path) == expected

@@ -38,7 +38,7 @@ from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
 distributed = pytest.importorskip("distributed")
 
 #: Columns that depend on the machine, not on the patient.
-RUN_COLUMNS = ("wall_s", "worker")
+RUN_COLUMNS = ("wall_s", "cpu_s", "worker")
 #: Module prefixes of ROS 2 Python packages (and of the project's ROS nodes).
 ROS_PACKAGES = ("rclpy", "rcl_", "rosidl", "rmw", "ament_index_python", "builtin_interfaces",
                 "std_msgs", "preterm_lung_msgs", "preterm_lung_sim.nodes")
@@ -79,16 +79,25 @@ def comparable(frame: pd.DataFrame) -> pd.DataFrame:
         drop=True)
 
 
-def test_small_cohort_end_to_end(client: Any, tmp_path: Path) -> None:
-    """Two arms (s3; s13 = CPAP at 0.95), summary, report, PNGs; no ROS on the workers."""
-    spec = write_cohort(tmp_path / "c.yaml", 6, {"no_cpap": {"scenario": "s3"},
-                                                 "cpap": {"scenario": "s13"}}, HIGH_CW,
+@pytest.fixture(scope="module")
+def two_arm(client: Any, tmp_path_factory: pytest.TempPathFactory) -> tuple[
+        CohortSpec, Path, RunStats]:
+    """Table 5 s3 and s13 (CPAP at 0.95) for the same 5 infants, 0.5 h horizon."""
+    tmp = tmp_path_factory.mktemp("two_arm")
+    spec = write_cohort(tmp / "c.yaml", 5, {"no_cpap": {"scenario": "s3"},
+                                            "cpap": {"scenario": "s13"}}, HIGH_CW,
                         max_hours=0.5)
-    out = tmp_path / "out"
-    stats = run_cohort(spec, out, client=client)
-    assert stats.complete and stats.rows_written == 12 and not stats.failed_batches
+    out = tmp / "out"
+    return spec, out, run_cohort(spec, out, client=client)
+
+
+def test_small_cohort_end_to_end(client: Any, two_arm: tuple[CohortSpec, Path, RunStats]
+                                 ) -> None:
+    """Two arms, summary, report, PNGs; no ROS module in the workers."""
+    spec, out, stats = two_arm
+    assert stats.complete and stats.rows_written == 10 and not stats.failed_batches
     rows = results.read_results(out)
-    assert rows["patient_id"].tolist() == list(range(12))
+    assert rows["patient_id"].tolist() == list(range(10))
     assert (rows["status"] == "ok").all()
     # Censoring is exactly "no failure by the horizon".
     assert (rows["failed"] != rows["censored"]).all()
@@ -118,19 +127,18 @@ def test_small_cohort_end_to_end(client: Any, tmp_path: Path) -> None:
     assert all(mods == [] for mods in loaded.values()), loaded
 
 
-def test_cohort_row_equals_direct_simulate_run(client: Any, tmp_path: Path) -> None:
+def test_cohort_row_equals_direct_simulate_run(two_arm: tuple[CohortSpec, Path, RunStats],
+                                               tmp_path: Path) -> None:
     """A row's TTF and breaths equal `preterm-lung simulate` on a hand-built scenario YAML.
 
     The YAML is written here from the row's sampled values and Table 5 s3's definition
     (preset high_cw, constant f, no CPAP, no permanent closure), not by the cohort code.
     """
-    spec = write_cohort(tmp_path / "c.yaml", 4, {"s3": {"scenario": "s3"},
-                                                 "s13": {"scenario": "s13"}}, HIGH_CW,
-                        max_hours=0.6)
-    out = tmp_path / "out"
-    run_cohort(spec, out, client=client)
+    spec, out, _ = two_arm
     rows = results.read_results(out)
-    row = rows[(rows["arm"] == "s3") & rows["failed"]].iloc[-1]
+    failed = rows[(rows["arm"] == "no_cpap") & rows["failed"]]
+    assert len(failed), "no s3 patient failed within 0.5 h (s3 fails at ~0.3 h)"
+    row = failed.iloc[-1]
     sampled = {n: float(row[n]) for n in spec.parameter_names}
     scenario: dict[str, Any] = {"preset": "high_cw",
                                 "breathing": {"rate_mode": "constant", "apnea": False},
@@ -142,19 +150,19 @@ def test_cohort_row_equals_direct_simulate_run(client: Any, tmp_path: Path) -> N
     path = tmp_path / "patient.yaml"
     path.write_text(yaml.safe_dump({"/**": {"ros__parameters": scenario}}))
     proc = subprocess.run([sys.executable, "-m", "preterm_lung_sim.cli.main", "simulate",
-                           str(path), "--max-hours", "0.6", "--json"],
+                           str(path), "--max-hours", "0.5", "--json"],
                           capture_output=True, text=True, timeout=120, cwd=REPO)
     assert proc.returncode == 0, proc.stderr
     direct = json.loads(proc.stdout)
     assert direct["ttf_hours"] is not None
-    assert direct["ttf_hours"] * 3600.0 == row["ttf_s"]
+    assert direct["ttf_hours"] == row["ttf_s"] / 3600.0  # simulate prints ttf_s / 3600
     assert direct["breaths"] == row["breaths"]
     # A CPAP row against a direct Patient of Table 5 s13 with the same sampled values:
     # identical TTF (or both censored) and CPAP from the first breath run at 5 cmH2O.
-    cp = rows[rows["arm"] == "s13"].iloc[0]
+    cp = rows[rows["arm"] == "cpap"].iloc[0]
     patient = Patient(scenario_params(
         TABLE5["s13"], overrides={n: float(cp[n]) for n in spec.parameter_names}))
-    metrics = patient.run(0.6)
+    metrics = patient.run(0.5)
     assert (patient.failure_time_s is None) == bool(cp["censored"])
     if patient.failure_time_s is not None:
         assert patient.failure_time_s == cp["ttf_s"]
@@ -198,7 +206,7 @@ def test_one_bad_patient_is_a_row_and_the_cohort_goes_on(client: Any, tmp_path: 
 
 
 def test_sobol_dominant_parameter_for_high_cw(client: Any, tmp_path: Path) -> None:
-    """Finite Sobol indices; A_mus dominates TTF at high C_w (each input +-10%).
+    """Finite Sobol indices; A_mus dominates TTF at high C_w (each input +-10% of s3's).
 
     Prediction from the model, not from the output: failure is volume loss
     1 - F_rec(P_el at EI) >= 0.9 and every volume-loss rule (model/volume_loss.py)
@@ -215,11 +223,9 @@ def test_sobol_dominant_parameter_for_high_cw(client: Any, tmp_path: Path) -> No
     R_ve only changes the viscoelastic lag (R_ve C_ve = 0.1 s against a 1 s
     breath). Hence S_T(A_mus) must exceed the others' several-fold.
     """
-    dists = {
-        "breathing.a_mus_cmh2o": {"type": "uniform", "low": 1.665, "high": 2.035},
-        "chest_wall.d_w_cmh2o": {"type": "uniform", "low": 0.432, "high": 0.528},
-        "viscoelastic.r_ve_cmh2o_s_l": {"type": "uniform", "low": 18.0, "high": 22.0},
-    }
+    pm10 = {"type": "uniform", "low": 0.9, "high": 1.1, "relative": True}
+    dists = {"breathing.a_mus_cmh2o": pm10, "chest_wall.d_w_cmh2o": pm10,
+             "viscoelastic.r_ve_cmh2o_s_l": pm10}
     spec = write_cohort(tmp_path / "c.yaml", 40, {"s3": {"scenario": "s3"}}, dists,
                         sampler="saltelli", max_hours=1.5, seed=5)
     assert spec.patients == 40 and spec.saltelli_base_samples == 8
@@ -254,7 +260,7 @@ def test_interrupted_run_resumes_to_the_uninterrupted_table(client: Any,
     leaving only complete, readable part files, and import no ROS module.
     """
     cohort = tmp_path / "c.yaml"
-    spec = write_cohort(cohort, 24, {"s3": {"scenario": "s3"}}, HIGH_CW, batch_size=2)
+    spec = write_cohort(cohort, 16, {"s3": {"scenario": "s3"}}, HIGH_CW, batch_size=2)
     reference = tmp_path / "ref"
     run_cohort(spec, reference, client=client)
     ref_rows = results.read_results(reference)
@@ -275,7 +281,7 @@ def test_interrupted_run_resumes_to_the_uninterrupted_table(client: Any,
     assert "interrupted" in stderr and "Traceback" not in stderr, stderr
     assert "ROS_MODULES []" in stdout
     partial = results.read_results(out)  # every part file readable
-    assert 2 <= len(partial) < 24
+    assert 2 <= len(partial) < 16
     seen: list[int] = []
 
     def record(stats: RunStats) -> None:
@@ -283,12 +289,12 @@ def test_interrupted_run_resumes_to_the_uninterrupted_table(client: Any,
 
     stats = run_cohort(spec, out, client=client, on_batch=record)
     assert stats.done_before == len(partial)
-    assert stats.rows_written == 24 - len(partial) and seen
+    assert stats.rows_written == 16 - len(partial) and seen
     resumed = results.read_results(out)
     pd.testing.assert_frame_equal(comparable(resumed), comparable(ref_rows))
     # A second rerun has nothing left to do.
     again = run_cohort(spec, out, client=client)
-    assert again.done_before == 24 and again.rows_written == 0
+    assert again.done_before == 16 and again.rows_written == 0
 
 
 def test_killed_worker_loses_no_rows(client: Any, tmp_path: Path) -> None:

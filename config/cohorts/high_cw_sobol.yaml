@@ -14,8 +14,8 @@
     arms:
       s3:
         scenario: s3
-    distributions:
-      chest_wall.d_w_cmh2o: {type: uniform, low: 0.432, high: 0.528}
-      breathing.a_mus_cmh2o: {type: uniform, low: 1.665, high: 2.035}
-      lung.d_f_cmh2o: {type: uniform, low: 0.36, high: 0.44}
-      viscoelastic.r_ve_cmh2o_s_l: {type: uniform, low: 18.0, high: 22.0}
+    distributions:             # each +-10% around the arm's value (relative: true)
+      chest_wall.d_w_cmh2o: {type: uniform, low: 0.9, high: 1.1, relative: true}
+      breathing.a_mus_cmh2o: {type: uniform, low: 0.9, high: 1.1, relative: true}
+      lung.d_f_cmh2o: {type: uniform, low: 0.9, high: 1.1, relative: true}
+      viscoelastic.r_ve_cmh2o_s_l: {type: uniform, low: 0.9, high: 1.1, relative: true}

@@ -5,8 +5,9 @@
 #
 #   preterm-lung cohort config/cohorts/high_cw_variability.yaml --out cohorts/high_cw
 #
-# Distributions are in each parameter's own units and always bounded; the
-# bounds must lie in the parameter's allowed range (model/params.py RANGES).
+# Distributions are in each parameter's own units (or, with relative: true, in
+# multiples of each arm's value) and always bounded; the bounds must lie in the
+# parameter's allowed range (model/params.py RANGES).
 /**:
   ros__parameters:
     cohort:
@@ -25,8 +26,10 @@
     distributions:
       # chest wall: d_w sets the chest-wall compliance (0.48 = high C_w, 2.4 = low C_w)
       chest_wall.d_w_cmh2o: {type: lognormal, median: 0.48, sigma: 0.25, low: 0.3, high: 0.8}
-      # recruitment curve (Eq 12): centre and width of the opening-pressure distribution
-      lung.c_f_cmh2o: {type: triangular, low: 0.05, mode: 0.1, high: 0.2}
-      lung.d_f_cmh2o: {type: normal, mean: 0.4, sd: 0.04, low: 0.3, high: 0.5}
-      # breathing effort (Eq 13)
+      # breathing effort (Eq 13), cmH2O
       breathing.a_mus_cmh2o: {type: normal, mean: 1.85, sd: 0.15, low: 1.5, high: 2.2}
+      # recruitment curve (Eq 12): centre and width of the opening-pressure
+      # distribution, as multipliers of the model's value (relative: true), so the
+      # cohort stays centred on the defaults if the calibration moves them
+      lung.c_f_cmh2o: {type: triangular, low: 0.5, mode: 1.0, high: 2.0, relative: true}
+      lung.d_f_cmh2o: {type: normal, mean: 1.0, sd: 0.1, low: 0.75, high: 1.25, relative: true}

@@ -21,6 +21,6 @@
           cpap_pressure_cmh2o: 5.0
     distributions:
       chest_wall.d_w_cmh2o: {type: lognormal, median: 2.4, sigma: 0.25, low: 1.5, high: 4.0}
-      lung.c_f_cmh2o: {type: triangular, low: 0.05, mode: 0.1, high: 0.2}
-      lung.d_f_cmh2o: {type: normal, mean: 0.4, sd: 0.04, low: 0.3, high: 0.5}
       breathing.a_mus_cmh2o: {type: normal, mean: 2.78, sd: 0.2, low: 2.3, high: 3.3}
+      lung.c_f_cmh2o: {type: triangular, low: 0.5, mode: 1.0, high: 2.0, relative: true}
+      lung.d_f_cmh2o: {type: normal, mean: 1.0, sd: 0.1, low: 0.75, high: 1.25, relative: true}

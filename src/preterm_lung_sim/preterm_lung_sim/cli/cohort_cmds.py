@@ -50,7 +50,7 @@ def export_patient(spec: Any, patient_id: int) -> str:
         raise CliError(f"--export-patient = {patient_id}: must be in [0, {spec.n_rows - 1}]")
     arm = spec.arms[patient_id // spec.patients]
     sample = patient_id % spec.patients
-    values = design(spec)[sample]
+    values = spec.arm_values(patient_id // spec.patients, design(spec))[sample]
     sampled = {n: float(v) for n, v in zip(spec.parameter_names, values, strict=True)}
     params = arm.params(sampled)  # ParameterError (one line) if inadmissible
     nested: dict[str, dict[str, Any]] = {}

@@ -13,6 +13,12 @@ Kinds (cohort file ``type:``):
 * ``lognormal``: ``median`` (the parameter's units), ``sigma`` (sd of the
   natural log, dimensionless), truncated to [low, high] (low >= 0);
 * ``triangular``: ``low``, ``mode``, ``high``.
+
+``relative: true`` makes every number a multiplier of the arm's base value of
+that parameter (``{type: uniform, low: 0.9, high: 1.1, relative: true}`` is
++-10% around the preset/Table 5 value of each arm), so one file stays centred
+on the model's defaults when they change, and arms with different base values
+(high and low C_w) each vary around their own.
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ class Distribution:
     median: float = math.nan
     sigma: float = math.nan
     mode: float = math.nan
+    relative: bool = False
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
         """Inverse CDF: unit-interval coordinates -> values in [low, high]."""
@@ -73,10 +80,12 @@ class Distribution:
     def describe(self) -> str:
         """Short text for reports, e.g. ``triangular(0.36, 0.48, 0.6)``."""
         args = [getattr(self, k) for k in KINDS[self.kind]]
-        return f"{self.kind}({', '.join(f'{a:g}' for a in args)})"
+        text = f"{self.kind}({', '.join(f'{a:g}' for a in args)})"
+        return f"{text} x base value" if self.relative else text
 
     def as_dict(self) -> dict[str, Any]:
-        return {"type": self.kind, **{k: getattr(self, k) for k in KINDS[self.kind]}}
+        return {"type": self.kind, **{k: getattr(self, k) for k in KINDS[self.kind]},
+                "relative": self.relative}
 
     @classmethod
     def from_mapping(cls, where: str, spec: Any) -> Distribution:
@@ -89,7 +98,7 @@ class Distribution:
             raise ParameterError(f"{where}.type = {kind!r}: must be one of "
                                  f"{', '.join(KINDS)}")
         needed = KINDS[kind]
-        unknown = sorted(set(spec) - {"type", *needed})
+        unknown = sorted(set(spec) - {"type", "relative", *needed})
         if unknown:
             raise ParameterError(f"{where}: unknown key '{unknown[0]}' for a {kind} "
                                  f"distribution (takes {', '.join(needed)})")
@@ -103,6 +112,9 @@ class Distribution:
                     or not math.isfinite(value)):
                 raise ParameterError(f"{where}.{key} = {value!r}: must be a finite number")
             values[key] = float(value)
+        relative = spec.get("relative", False)
+        if not isinstance(relative, bool):
+            raise ParameterError(f"{where}.relative = {relative!r}: must be true or false")
         lo, hi = values["low"], values["high"]
         if not lo < hi:
             raise ParameterError(f"{where}: low = {lo:g} must be below high = {hi:g}")
@@ -124,4 +136,4 @@ class Distribution:
             if not lo <= values["mode"] <= hi:
                 raise ParameterError(f"{where}.mode = {values['mode']:g}: must lie in "
                                      f"[low, high] = [{lo:g}, {hi:g}]")
-        return cls(kind=kind, **values)
+        return cls(kind=kind, relative=relative, **values)

@@ -75,6 +75,7 @@ def plan_batches(spec: CohortSpec, done: set[int], batch_size: int) -> list[Batc
     names = tuple(spec.parameter_names)
     batches: list[Batch] = []
     for a, arm in enumerate(spec.arms):
+        arm_values = spec.arm_values(a, values)
         todo = [s for s in range(spec.patients) if a * spec.patients + s not in done]
         for i in range(0, len(todo), batch_size):
             samples = todo[i:i + batch_size]
@@ -82,7 +83,7 @@ def plan_batches(spec: CohortSpec, done: set[int], batch_size: int) -> list[Batc
                 arm=arm.name, base=arm.base, max_hours=arm.max_hours, parameter_names=names,
                 patient_ids=tuple(a * spec.patients + s for s in samples),
                 sample_indices=tuple(samples),
-                values=tuple(tuple(float(v) for v in values[s]) for s in samples)))
+                values=tuple(tuple(float(v) for v in arm_values[s]) for s in samples)))
     return batches
 
 
@@ -250,10 +251,14 @@ def _take(it: Iterator[Batch], n: int) -> list[Batch]:
 
 
 def design_frame(spec: CohortSpec) -> Any:
-    """The sampled parameters per sample index (pandas), for inspection and reports."""
+    """The sampled parameters per arm and sample index (pandas), for inspection."""
     import pandas as pd
 
     values = design(spec)
-    frame = pd.DataFrame(values, columns=spec.parameter_names)
-    frame.insert(0, "sample_index", np.arange(spec.patients))
-    return frame
+    frames = []
+    for a, arm in enumerate(spec.arms):
+        frame = pd.DataFrame(spec.arm_values(a, values), columns=spec.parameter_names)
+        frame.insert(0, "sample_index", np.arange(spec.patients))
+        frame.insert(0, "arm", arm.name)
+        frames.append(frame)
+    return pd.concat(frames, ignore_index=True)

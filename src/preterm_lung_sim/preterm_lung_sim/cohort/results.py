@@ -36,7 +36,8 @@ _TYPES: dict[str, pa.DataType] = {
     "censored": pa.bool_(), "ttf_s": pa.float64(), "observed_s": pa.float64(),
     "horizon_s": pa.float64(), "breaths": pa.int64(), "cpap_start_s": pa.float64(),
     "vt_start_ml": pa.float64(), "eelv_start_ml": pa.float64(), "vt_end_ml": pa.float64(),
-    "eelv_end_ml": pa.float64(), "wall_s": pa.float64(), "worker": pa.string(),
+    "eelv_end_ml": pa.float64(), "wall_s": pa.float64(), "cpu_s": pa.float64(),
+    "worker": pa.string(),
 }
 PARTS = "results"
 

@@ -43,6 +43,7 @@ RESULT_COLUMNS: dict[str, str] = {
     "vt_end_ml": "V_T of the last breath: at failure, or at the horizon if censored (ml)",
     "eelv_end_ml": "EELV of the last breath (ml)",
     "wall_s": "wall time of this patient on its worker (s)",
+    "cpu_s": "CPU time of this patient on its worker (s; unaffected by other load)",
     "worker": "host:pid of the worker process that ran it",
 }
 
@@ -84,6 +85,7 @@ def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
                 ) -> dict[str, Any]:
     """One virtual patient to failure or ``max_hours``; the outcome columns of its row."""
     start = time.perf_counter()
+    cpu_start = time.process_time()
     nan = math.nan
     row: dict[str, Any] = {
         "status": "ok", "message": "", "failed": False, "censored": False, "ttf_s": nan,
@@ -114,6 +116,7 @@ def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
             row.update(vt_start_ml=float(first[bl.M_VT]), eelv_start_ml=float(first[bl.M_EELV]),
                        vt_end_ml=float(last[bl.M_VT]), eelv_end_ml=float(last[bl.M_EELV]))
     row["wall_s"] = time.perf_counter() - start
+    row["cpu_s"] = time.process_time() - cpu_start
     return row
 
 

@@ -54,7 +54,10 @@ def unit_design(spec: CohortSpec) -> np.ndarray:
 
 
 def design(spec: CohortSpec) -> np.ndarray:
-    """(patients, D) sampled values in each parameter's own units."""
+    """(patients, D) sampled values: the parameter's units, or multipliers if relative.
+
+    ``spec.arm_values(a, design(spec))`` gives arm ``a``'s values in units.
+    """
     unit = unit_design(spec)
     cols = [dist.ppf(unit[:, j]) for j, dist in enumerate(spec.distributions.values())]
     return np.column_stack(cols) if cols else np.empty((spec.patients, 0))

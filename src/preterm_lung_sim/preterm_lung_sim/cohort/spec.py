@@ -39,10 +39,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from preterm_lung_sim.model.params import (
     ParameterError,
     PatientParams,
     check_value,
+    describe_range,
     flatten,
     params_from_mapping,
     read_yaml,
@@ -184,13 +187,35 @@ def _distributions(body: Any, where: str) -> dict[str, Distribution]:
             raise ParameterError(f"{here}: '{name}' is not a real-valued parameter and "
                                  "cannot be sampled")
         dist = Distribution.from_mapping(here, spec)
-        for key in ("low", "high"):
-            try:
-                check_value(name, getattr(dist, key))
-            except ParameterError as exc:
-                raise ParameterError(f"{here}.{key}: {exc}") from None
+        if not dist.relative:
+            for key in ("low", "high"):
+                try:
+                    check_value(name, getattr(dist, key))
+                except ParameterError as exc:
+                    raise ParameterError(f"{here}.{key}: {exc}") from None
         out[name] = dist
     return out
+
+
+def _check_relative(dists: dict[str, Distribution], arms: tuple[Arm, ...], where: str) -> None:
+    """Relative bounds times each arm's base value must be allowed values."""
+    for name, dist in dists.items():
+        if not dist.relative:
+            continue
+        for arm in arms:
+            base = float(to_flat_dict(arm.base)[name])
+            if base == 0.0:
+                raise ParameterError(f"{where}.{name}: relative to arm '{arm.name}' whose "
+                                     f"value is 0 (give absolute bounds)")
+            for key in ("low", "high"):
+                value = base * getattr(dist, key)
+                try:
+                    check_value(name, value)
+                except ParameterError:
+                    raise ParameterError(
+                        f"{where}.{name}.{key}: x{getattr(dist, key):g} of arm '{arm.name}' "
+                        f"value {base:g} = {value:g} is outside the allowed range "
+                        f"{describe_range(name)}") from None
 
 
 @dataclass(frozen=True)
@@ -211,6 +236,14 @@ class CohortSpec:
     @property
     def parameter_names(self) -> list[str]:
         return list(self.distributions)
+
+    def arm_values(self, arm_index: int, unit_values: np.ndarray) -> np.ndarray:
+        """Sampled values (patients, D) in the arm's units: relative ones times its base."""
+        arm = self.arms[arm_index]
+        base = to_flat_dict(arm.base)
+        scale = np.array([float(base[n]) if d.relative else 1.0
+                          for n, d in self.distributions.items()])
+        return np.asarray(unit_values, dtype=float) * scale
 
     @property
     def n_rows(self) -> int:
@@ -273,6 +306,7 @@ def spec_from_mapping(mapping: dict[str, Any], source: str = "cohort",
     arms = tuple(_arm(str(n), b, max_hours, f"{source}: arms.{n}")
                  for n, b in arms_body.items())
     dists = _distributions(mapping.get("distributions"), f"{source}: distributions")
+    _check_relative(dists, arms, f"{source}: distributions")
     run_patients = patients
     if sampler == "saltelli":
         width = len(dists) + 2

@@ -1,0 +1,179 @@
+"""Cohort engine scaling: 2 Dask workers vs 1, scheduling overhead, 1,000 patients.
+
+Run: ``scripts/with_ros_env .venv/bin/python bench/cohort_scaling.py [--patients 1000]``.
+Everything is measured in this run, on this machine, with the distributions
+of ``config/cohorts/high_cw_variability.yaml`` (arm ``no_cpap`` = Table 5 s3,
+high C_w, to failure):
+
+1. **baseline**: the same patients run serially in this process with
+   :func:`runner.run_patient` (no Dask, no Parquet);
+2. **1 worker / 2 workers**: a LocalCluster with that many single-threaded
+   worker processes (started and warmed up before the clock starts), the same
+   patients through :func:`engine.run_cohort` (batches, Parquet parts);
+   throughput ratio 2 vs 1 (goal >= 1.8x);
+3. **scheduling overhead per patient**: (1-worker wall - serial wall) / patients,
+   i.e. everything Dask, pickling and Parquet add to a patient on one core;
+4. **1,000 patients to failure on 2 workers** (goal < 3 min), cluster start
+   included, as a user of ``preterm-lung cohort`` would see it;
+5. **on paper**: 1,000,000 patients on 100 workers from the measured CPU time per
+   patient (process time: what a dedicated core would spend) and the measured
+   worker idle time per patient.
+
+The machine may be shared: the 1-minute load average is printed before and
+after each part. The last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from preterm_lung_sim.cohort import results
+from preterm_lung_sim.cohort.engine import open_client, run_cohort
+from preterm_lung_sim.cohort.runner import run_patient
+from preterm_lung_sim.cohort.sampling import design
+from preterm_lung_sim.cohort.spec import CohortSpec, spec_from_mapping
+
+REPO = Path(__file__).resolve().parent.parent
+EXAMPLE = REPO / "config" / "cohorts" / "high_cw_variability.yaml"
+
+
+def load() -> float:
+    return os.getloadavg()[0]
+
+
+def high_cw_spec(patients: int, seed: int = 1) -> CohortSpec:
+    body = yaml.safe_load(EXAMPLE.read_text())["/**"]["ros__parameters"]
+    body["cohort"].update(patients=patients, seed=seed, batch_size=0)
+    body["arms"] = {"no_cpap": body["arms"]["no_cpap"]}
+    return spec_from_mapping(body, source=str(EXAMPLE), default_name="bench")
+
+
+def serial_wall(spec: CohortSpec) -> tuple[float, float]:
+    """(wall s, summed per-patient s) of every patient run in this process."""
+    values = design(spec)
+    arm = spec.arms[0]
+    run_patient(arm.base, {}, 0.001)  # load the compiled kernels first
+    start = time.perf_counter()
+    cpu = 0.0
+    for row in values:
+        out = run_patient(arm.base, dict(zip(spec.parameter_names, map(float, row),
+                                             strict=True)), arm.max_hours)
+        assert out["status"] == "ok", out["message"]
+        cpu += out["cpu_s"]
+    return time.perf_counter() - start, cpu
+
+
+def dask_wall(spec: CohortSpec, workers: int, batch_size: int | None = None) -> dict[str, Any]:
+    """Wall time of ``spec`` on a warmed-up LocalCluster of ``workers`` processes."""
+    tmp = Path(tempfile.mkdtemp(prefix="cohort-bench-"))
+    try:
+        with open_client(None, workers) as client:
+            warm = dataclasses.replace(spec, patients=workers, name="warm")
+            run_cohort(warm, tmp / "warm", client=client, batch_size=1)
+            stats = run_cohort(spec, tmp / "run", client=client, batch_size=batch_size)
+            rows = results.read_results(tmp / "run")
+        assert stats.complete and (rows["status"] == "ok").all()
+        busy = float(rows["wall_s"].sum())
+        return {"wall_s": stats.wall_s, "batch_size": stats.batch_size,
+                "patients_per_s": spec.n_rows / stats.wall_s,
+                "wall_s_per_patient": float(rows["wall_s"].mean()),
+                "cpu_s_per_patient": float(rows["cpu_s"].mean()),
+                # worker time not spent inside a patient: scheduling, transfer, Parquet
+                # writes the worker waits for, the tail where one worker is idle
+                "idle_ms_per_patient": (stats.wall_s * workers - busy) / spec.n_rows * 1e3}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def cold_1000(spec: CohortSpec, workers: int) -> dict[str, Any]:
+    """The CLI's path: start the cluster, run, all included."""
+    tmp = Path(tempfile.mkdtemp(prefix="cohort-bench-"))
+    try:
+        start = time.perf_counter()
+        stats = run_cohort(spec, tmp / "run", n_workers=workers, progress=sys.stderr.isatty())
+        wall = time.perf_counter() - start
+        rows = results.read_results(tmp / "run")
+        return {"wall_s": wall, "engine_wall_s": stats.wall_s, "rows": len(rows),
+                "failed": int(rows["failed"].sum()), "batch_size": stats.batch_size,
+                "ttf_median_h": float(rows["ttf_s"].median() / 3600.0),
+                "wall_s_per_patient": float(rows["wall_s"].mean()),
+                "cpu_s_per_patient": float(rows["cpu_s"].mean())}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--patients", type=int, default=1000, help="big run size (default 1000)")
+    ap.add_argument("--scaling-patients", type=int, default=64,
+                    help="patients for the 1-vs-2 worker comparison (default 64)")
+    args = ap.parse_args()
+    cores = os.cpu_count() or 1
+    print(f"cores: {cores}; load average (1 min) at start: {load():.2f}")
+    small = high_cw_spec(args.scaling_patients, seed=2)
+
+    l0 = load()
+    serial_s, serial_cpu = serial_wall(small)
+    print(f"serial, no Dask: {small.n_rows} patients in {serial_s:.2f} s "
+          f"({serial_s / small.n_rows * 1e3:.1f} ms/patient)  [load {l0:.2f} -> {load():.2f}]")
+    l0 = load()
+    one = dask_wall(small, 1, batch_size=4)
+    print(f"1 worker: {one['wall_s']:.2f} s, {one['patients_per_s']:.2f} patients/s "
+          f"(batch {one['batch_size']})  [load {l0:.2f} -> {load():.2f}]")
+    l0 = load()
+    two = dask_wall(small, 2, batch_size=4)
+    print(f"2 workers: {two['wall_s']:.2f} s, {two['patients_per_s']:.2f} patients/s "
+          f"(batch {two['batch_size']})  [load {l0:.2f} -> {load():.2f}]")
+    ratio = two["patients_per_s"] / one["patients_per_s"]
+    overhead_ms = (one["wall_s"] - serial_s) / small.n_rows * 1e3
+    print(f"throughput 2 vs 1 workers: x{ratio:.2f} (goal >= 1.8)")
+    print(f"scheduling overhead per patient (1-worker Dask - serial): {overhead_ms:.1f} ms "
+          f"= {overhead_ms / (serial_s / small.n_rows * 1e3):.1%} of a patient; worker idle "
+          f"time per patient (wall x workers - time in patients): 1 worker "
+          f"{one['idle_ms_per_patient']:.1f} ms, 2 workers {two['idle_ms_per_patient']:.1f} ms")
+
+    big = high_cw_spec(args.patients, seed=3)
+    l0 = load()
+    cold = cold_1000(big, 2)
+    print(f"{big.n_rows} high-C_w patients to failure on 2 workers: {cold['wall_s']:.1f} s wall "
+          f"incl. cluster start (goal < 180 s); {cold['failed']} failed, median TTF "
+          f"{cold['ttf_median_h']:.3f} h, batch {cold['batch_size']}  "
+          f"[load {l0:.2f} -> {load():.2f}]")
+
+    # On paper: 1e6 patients on 100 dedicated workers, from the measured CPU time per
+    # patient (process time, not inflated by other load) plus the measured worker idle
+    # time per patient of the 2-worker run (scheduling, transfer, tail).
+    cpu = cold["cpu_s_per_patient"]
+    idle_s = max(two["idle_ms_per_patient"], 0.0) / 1e3
+    ideal_s = 1e6 * cpu / 100
+    paper_s = 1e6 * (cpu + idle_s) / 100
+    print(f"on paper: 1,000,000 high-C_w patients on 100 workers: {paper_s / 60:.0f} min "
+          f"({cpu * 1e3:.0f} ms CPU + {idle_s * 1e3:.0f} ms idle per patient; CPU alone "
+          f"{ideal_s / 60:.0f} min); {1e6 / max(1, cold['batch_size']):.0f} tasks of "
+          f"{cold['batch_size']}")
+    result = {
+        "cores": cores, "load_avg_1min_end": load(),
+        "serial_ms_per_patient": serial_s / small.n_rows * 1e3,
+        "serial_cpu_ms_per_patient": serial_cpu / small.n_rows * 1e3,
+        "one_worker": one, "two_workers": two, "speedup_2_vs_1": ratio,
+        "overhead_ms_per_patient": overhead_ms, "thousand": cold,
+        "paper_1e6_on_100_workers_min": paper_s / 60.0,
+        "paper_1e6_on_100_workers_cpu_only_min": ideal_s / 60.0,
+    }
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
