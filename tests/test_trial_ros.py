@@ -107,6 +107,7 @@ def test_example_controller_with_default_qos(ros_env: dict[str, str], tmp_path: 
     assert r["cpap_onset_s"] is not None and r["cpap_max_cmh2o"] == 5.0
     assert r["f_rec_ei_at_onset"] < 0.9
     assert r["reaction_time_s"] is not None and r["reaction_time_s"] >= 0.0
+    assert r["reaction_latency_wall_s"] == pytest.approx(r["reaction_time_s"] / 100.0, abs=1e-4)
     assert r["status"] == "censored"  # CPAP in time: no failure at 0.33 h (none: 0.30 h)
     assert card["mode"]["mode"] == "free" and card["mode"]["real_time_factor"] == 100.0
 

@@ -102,6 +102,7 @@ class ThresholdPolicy(Policy):
 
 @dataclass
 class _PiState:
+    reference: float | None = None  # first F_rec,EI seen (the infant's own baseline)
     engaged: bool = False
     integral: float = 0.0  # cmH2O (ki * integral of the error over simulated s)
     command: float = 0.0
@@ -111,8 +112,10 @@ class _PiState:
 class PiPolicy(Policy):
     """Bounded, slew-limited PI on F_rec,EI (beyond the paper).
 
-    The controller stays off until F_rec,EI first falls below ``engage_frec``
-    (like the paper's trigger), then regulates F_rec,EI to ``target_frec``:
+    The controller takes the first breath's F_rec,EI as the infant's own
+    baseline, stays off until F_rec,EI falls ``engage_drop`` below it (an early
+    version of the paper's trigger), then regulates F_rec,EI to
+    ``target_frec`` (0 = that baseline):
 
     ``e = target_frec - F_rec,EI`` (> 0 when alveoli are lost),
     ``I += ki * e * T`` (T = breath duration, s; clamped to [0, cpap_max]:
@@ -126,8 +129,8 @@ class PiPolicy(Policy):
     """
 
     PARAMETERS = {
-        "engage_frec": (0.998, 0.0, 1.0, True),
-        "target_frec": (0.999, 0.0, 1.0, True),
+        "engage_drop": (0.001, 0.0, 1.0, False),  # engage below (first F_rec,EI - drop)
+        "target_frec": (0.0, 0.0, 1.0, False),  # 0 = the first breath's F_rec,EI
         "base_cmh2o": (3.0, CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, False),
         "kp": (200.0, 0.0, 1e5, False),  # cmH2O per unit F_rec
         "ki": (0.05, 0.0, 1e3, False),  # cmH2O per unit F_rec per s
@@ -147,15 +150,19 @@ class PiPolicy(Policy):
 
     def decide(self, breath: Mapping[str, Any]) -> float | None:
         p, s = self.params, self.state
+        if bool(breath.get("apnea", False)):
+            return None  # no muscle effort this cycle: its F_rec,EI says little; hold
         f_rec = float(breath["f_rec_ei"])
+        if s.reference is None:
+            s.reference = f_rec
+        target = p["target_frec"] or s.reference
         if not s.engaged:
-            if not f_rec < p["engage_frec"]:
+            if not f_rec < s.reference - p["engage_drop"]:
                 return None
             s.engaged = True
-        e = p["target_frec"] - f_rec
-        if not bool(breath.get("apnea", False)):  # no muscle effort: F_rec says little
-            s.integral = min(max(s.integral + p["ki"] * e * float(breath["duration_s"]), 0.0),
-                             p["cpap_max"])
+        e = target - f_rec
+        s.integral = min(max(s.integral + p["ki"] * e * float(breath["duration_s"]), 0.0),
+                         p["cpap_max"])
         u = min(max(p["base_cmh2o"] + p["kp"] * e + s.integral, p["cpap_min"]), p["cpap_max"])
         slew = p["slew_cmh2o_per_breath"]
         u = min(max(u, s.command - slew), s.command + slew) if s.history else u

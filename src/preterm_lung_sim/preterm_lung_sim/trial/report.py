@@ -41,8 +41,8 @@ OVERALL_ROWS: tuple[tuple[str, str, str], ...] = (
     ("censored", "no failure within horizon", "{:d}"),
     ("faults", "faults", "{:d}"),
     ("not_completed", "not completed (interrupted)", "{:d}"),
-    ("time_gained_vs_none_h", "time gained vs none (h, sum)", "{:.3f}"),
-    ("time_gained_vs_threshold_h", "time gained vs threshold (h, sum)", "{:.3f}"),
+    ("time_gained_vs_none_h", "time gained vs none (h, sum)", "gainsum"),
+    ("time_gained_vs_threshold_h", "time gained vs threshold (h, sum)", "gainsum"),
     ("pressure_time_product_cmh2o_h", "pressure-time product (cmH2O h, sum)", "{:.3f}"),
     ("time_above_8_cmh2o_s", "time above 8 cmH2O (s, sum)", "{:.1f}"),
     ("command_changes", "command changes", "{:d}"),
@@ -179,8 +179,18 @@ def write_reports(out: Path, scorecard: dict[str, Any], plots: dict[tuple[str, s
          + (" -- INTERRUPTED: only finished beds are scored." if timing["interrupted"]
             else "."))
     para("Summary", "h2")
-    table(["", *labels], [[title, *[_fmt(scorecard["overall"][lb].get(key), fmt)
-                                    for lb in labels]] for key, title, fmt in OVERALL_ROWS])
+    def overall(label: str, key: str, fmt: str) -> str:
+        o = scorecard["overall"][label]
+        if fmt != "gainsum":
+            return _fmt(o.get(key), fmt)
+        value = o.get(key)
+        if value is None:
+            return "-"
+        bound = o.get(key.replace("_h", "_lower_bound"), False)
+        return f"{'>= ' if bound else ''}{value:+.3f}"
+
+    table(["", *labels], [[title, *[overall(lb, key, fmt) for lb in labels]]
+                          for key, title, fmt in OVERALL_ROWS])
     if scorecard["scenarios"]:
         overview = plot_dir / "overview.png"
         _plot_overview(scorecard, overview)

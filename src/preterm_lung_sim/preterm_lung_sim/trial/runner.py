@@ -196,7 +196,8 @@ def _initial_commands(scenario: TrialScenario) -> tuple[float, float]:
     return patient.p_ao_cmh2o, patient.larynx_resistance_cmh2o_s_l
 
 
-def _score(result: BedResult, scenario: TrialScenario) -> tuple[dict[str, Any], Any]:
+def _score(result: BedResult, scenario: TrialScenario, config: BedConfig | None = None,
+           ) -> tuple[dict[str, Any], Any]:
     """Scorecard entry + plot series of one finished bed."""
     cpap0, larynx0 = _initial_commands(scenario)
     data = BedData.empty()
@@ -209,6 +210,11 @@ def _score(result: BedResult, scenario: TrialScenario) -> tuple[dict[str, Any], 
     entry = score_bed(data, scenario.horizon_s, scenario.trigger_frec, cpap0, larynx0,
                       reached_horizon=result.status == "horizon")
     entry["lockstep"] = result.lockstep
+    if config is not None and config.mode == "free" and config.rtf > 0:
+        # free-running: a reaction of x simulated s took x / rtf wall seconds
+        reaction = entry.get("reaction_time_s")
+        entry["reaction_latency_wall_s"] = (None if reaction is None
+                                            else round(reaction / config.rtf, 4))
     entry["notes"] = list(result.notes)
     if read_error:
         entry["notes"].append(read_error)
@@ -253,7 +259,7 @@ def run_trial(opts: TrialOptions) -> TrialResult:
             bed = Bed(scenario, ctrl, bed_dir, domain, opts.bed, patient_exe, stop,
                       lambda s: progress.update(k, s))
             results[key] = bed.run()
-        entries[key], plots[key] = _score(results[key], scenario)
+        entries[key], plots[key] = _score(results[key], scenario, opts.bed)
         progress.note(f"{scenario.name}/{ctrl.label}: {entries[key]['status']}")
 
     with stop_on_signals(stop), ThreadPoolExecutor(max_workers=jobs) as pool:
