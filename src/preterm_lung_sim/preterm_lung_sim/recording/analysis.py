@@ -124,8 +124,8 @@ class AnalysisResult:
         for key in ("tidal_volume_ml", "eelv_ml"):
             values = self.series.get(key)
             has = values is not None and len(values) > 0
-            out[f"first_{key}"] = float(values[0]) if has else None
-            out[f"last_{key}"] = float(values[-1]) if has else None
+            out[f"first_{key}"] = float(values[0]) if values is not None and has else None
+            out[f"last_{key}"] = float(values[-1]) if values is not None and has else None
         return out
 
     def to_json_dict(self) -> dict[str, Any]:
@@ -548,7 +548,7 @@ def analyze_bag(path: str | Path, bag: Bag | None = None) -> AnalysisResult:
     else:
         events = _series_events(series)
     first, last = waves.result()
-    span = (t_max - t_min) * 1e-9 / 3600.0 if t_min is not None else 0.0
+    span = (t_max - t_min) * 1e-9 / 3600.0 if t_min is not None and t_max is not None else 0.0
     ttf = _ttf_hours(series)
     uncertain, bounds = _ttf_uncertainty(series, bag.gaps, sticky=source == "breath")
     return AnalysisResult(

@@ -18,7 +18,7 @@ from __future__ import annotations
 import io
 import struct
 import zlib
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -519,7 +519,7 @@ class Bag:
         pending: list[Any],
         lost: Callable[..., None],
         track: Callable[[dict[int, np.ndarray]], None],
-    ) -> Iterator[ChunkView]:
+    ) -> Generator[ChunkView, None, str | None]:
         """Handle one top-level record; return (as the generator's value) why it is broken."""
         try:
             if opcode == Opcode.HEADER:

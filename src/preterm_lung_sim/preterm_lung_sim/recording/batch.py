@@ -467,7 +467,11 @@ def _terminate_as_exit() -> Callable[[], None]:
         previous = signal.signal(signal.SIGTERM, handler)
     except (ValueError, OSError):
         return lambda: None
-    return lambda: signal.signal(signal.SIGTERM, previous)
+
+    def restore() -> None:
+        signal.signal(signal.SIGTERM, previous)
+
+    return restore
 
 
 def _finalise(

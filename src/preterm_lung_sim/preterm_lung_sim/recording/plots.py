@@ -109,7 +109,7 @@ def plot_pv(result: AnalysisResult, path: Path) -> Path | None:
         if wave:
             _loops(ax, wave, f"tidal loops, {label}", color)
             _loops(zoom, wave, label, color)
-    if has_lung:
+    if has_lung and v_a is not None:
         top = float(np.nanmax(v_a)) * 1.1
         ax.set_ylim(min(0.0, float(np.nanmin(v_a))), top)  # chest wall curve clipped at ~TLC
     loops = [w for w in (first, last) if w]
