@@ -101,8 +101,7 @@ class PatientNode(Node):
                 self.create_subscription(Float64, name, self._command_cb(name), qos)
         # after the command subscriptions: a command and the ack sent after it,
         # taken in one executor pass, are handled command first
-        self.create_subscription(UInt32, "breath_ack", lambda m: self.runner.ack(int(m.data)),
-                                 _qos.ACK_QOS)
+        self.create_subscription(UInt32, "breath_ack", self._on_ack, _qos.ACK_QOS)
         self._ack_topic = self.resolve_topic_name("breath_ack")
         self.create_service(Trigger, "reset", self._on_reset)
         self.create_service(SetBool, "pause", self._on_pause)
@@ -118,6 +117,9 @@ class PatientNode(Node):
                 self._seen.pop(next(iter(self._seen)))
             self.runner.command(name, float(msg.data))
         return callback
+
+    def _on_ack(self, msg: UInt32) -> None:
+        self.runner.ack(int(msg.data))
 
     def _on_reset(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
         resp.success, resp.message = self.runner.post_and_wait(self.runner.reset)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import sys
+from collections.abc import Callable
 from typing import Any
 
 import rclpy
@@ -101,7 +102,7 @@ class RecorderNode(Node):
             self._subs[topic] = self.create_subscription(
                 cls,
                 topic,
-                lambda data, t=topic: self._on_message(t, data),
+                self._callback(topic),
                 subscription_qos(topic),
                 raw=True,
             )
@@ -123,6 +124,11 @@ class RecorderNode(Node):
         if self._clock_ns is not None:
             return self._clock_ns
         return self.get_clock().now().nanoseconds
+
+    def _callback(self, topic: str) -> Callable[[bytes], None]:
+        def callback(data: bytes) -> None:
+            self._on_message(topic, data)
+        return callback
 
     def _on_message(self, topic: str, data: bytes) -> None:
         msgtype = self._types[topic]
