@@ -112,6 +112,21 @@ def test_example_controller_with_default_qos(ros_env: dict[str, str], tmp_path: 
     assert card["mode"]["mode"] == "free" and card["mode"]["real_time_factor"] == 100.0
 
 
+def test_device_realism_delay_and_rise(ros_env: dict[str, str], tmp_path: Path) -> None:
+    """Beyond the paper: commands 10 s late and a first-order CPAP rise (lockstep kept)."""
+    run, card = trial(ros_env, tmp_path / "dev", [
+        "--ros-run", "preterm_lung_sim", "threshold_controller", "--suite", "smoke",
+        "--scenarios", SCENARIO, "--max-horizon-h", "0.3", "--references", "",
+        "--command-delay-s", "10", "--cpap-rise-time-s", "30"], 199, span=1)
+    assert run.returncode == 0, run.stderr
+    r = results(card)["threshold"]
+    assert r["lockstep"] and r["fault"] is None
+    assert card["mode"]["device"]["command_delay_s"] == 10.0
+    assert r["reaction_time_s"] == pytest.approx(10.0, abs=0.011)  # one delay, in lockstep
+    assert 0.0 < r["cpap_max_cmh2o"] <= 5.0 and r["command_changes"] > 5  # the rise, per breath
+    assert r["cpap_mean_cmh2o"] < 5.0 * (1080 - r["cpap_onset_s"]) / 1080
+
+
 CRASHER = '''
 import math, os, sys
 from preterm_lung_sim.nodes.lockstep import LockstepController, run_controller

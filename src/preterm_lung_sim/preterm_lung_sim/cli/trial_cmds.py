@@ -55,6 +55,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(100 Hz streams, for controllers that read state/flow/...)")
     p.add_argument("--waveforms", action="store_true",
                    help="breaths mode: also one breath_waveform message per breath")
+    dev = p.add_argument_group("device realism (beyond the paper; off by default)")
+    dev.add_argument("--cpap-rise-time-s", type=float, default=0.0, metavar="TAU",
+                     help="delivered CPAP follows the command with this first-order time "
+                          "constant (simulated s, updated per breath)")
+    dev.add_argument("--command-delay-s", type=float, default=0.0, metavar="S",
+                     help="commands reach the patient this many simulated s later")
+    dev.add_argument("--sensor-noise", type=float, default=0.0, metavar="SD",
+                     help="relative Gaussian noise on the breath metrics the controller "
+                          "sees (F_rec,EI: absolute SD/10)")
+    dev.add_argument("--noise-seed", type=int, default=0, help="seed of the sensor noise")
     p.add_argument("--base-domain-id", type=int, default=DEFAULT_BASE_DOMAIN_ID,
                    help=f"bed k runs in ROS_DOMAIN_ID base + k mod span (default "
                         f"{DEFAULT_BASE_DOMAIN_ID})")
@@ -96,6 +106,13 @@ def _check(args: argparse.Namespace) -> None:
         raise bad("--start-timeout-s", args.start_timeout_s, "(0, 3600]")
     if not 0.0 < args.max_wall_s:
         raise bad("--max-wall-s", args.max_wall_s, "(0, inf)")
+    for option, value, hi in (("--cpap-rise-time-s", args.cpap_rise_time_s, 3600.0),
+                              ("--command-delay-s", args.command_delay_s, 3600.0),
+                              ("--sensor-noise", args.sensor_noise, 1.0)):
+        if not 0.0 <= value <= hi:
+            raise bad(option, value, f"[0, {hi:g}]")
+    if not 0 <= args.noise_seed < 2**31:
+        raise bad("--noise-seed", args.noise_seed, "[0, 2^31)")
     if args.max_horizon_h is not None and not 0.0 < args.max_horizon_h <= 1000.0:
         raise bad("--max-horizon-h", args.max_horizon_h, "(0, 1000]")
     if args.label is not None and not re.match(r"^[A-Za-z0-9_.-]{1,64}$", args.label):
@@ -141,7 +158,11 @@ def options_from_args(args: argparse.Namespace) -> Any:
         f"{controller.label}-{dt.datetime.now(dt.UTC).strftime('%Y%m%dT%H%M%SZ')}")
     bed = BedConfig(mode=args.mode, rtf=args.rtf, start_timeout_s=args.start_timeout_s,
                     max_wall_s=args.max_wall_s, publish_mode=args.publish_mode,
-                    breath_waveforms=args.waveforms)
+                    breath_waveforms=args.waveforms,
+                    device={"cpap_rise_time_s": args.cpap_rise_time_s,
+                            "command_delay_s": args.command_delay_s,
+                            "sensor_noise": args.sensor_noise,
+                            "noise_seed": float(args.noise_seed)})
     return TrialOptions(suite=suite, controller=controller, out_dir=out, references=refs,
                         jobs=args.jobs, base_domain_id=args.base_domain_id,
                         domain_span=args.domain_span, bed=bed,

@@ -34,6 +34,7 @@ import os
 import shlex
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -49,6 +50,8 @@ PACKAGE = "preterm_lung_sim"
 POLL_S = 0.05
 COMMAND_TOPICS = ("/cpap_pressure", "/larynx_resistance")
 ACK_TOPIC = "/breath_ack"
+DEVICE_PREFIX = "/_device"
+DEVICE_TOPICS = ("breath", "cpap_pressure", "larynx_resistance", "breath_ack")
 OUTPUT_TOPICS = ("/breath", "/breath_waveform", "/state", "/alveolar_pressure",
                  "/pleural_pressure", "/flow", "/volume")
 STALE_WAIT_S = 25.0  # wall: for nodes left in a bed's domain to disappear
@@ -106,6 +109,11 @@ class BedConfig:
     ack_timeout_s: float = 5.0  # patient's breath_sync_timeout_s
     publish_mode: str = "breaths"  # the patient's publish_mode: breaths | samples
     breath_waveforms: bool = False  # breaths mode: also one breath_waveform per breath
+    device: dict[str, float] = field(default_factory=dict)  # trial_device parameters ({} = off)
+
+    @property
+    def device_on(self) -> bool:
+        return any(v for k, v in self.device.items() if k != "noise_seed")
     env: dict[str, str] | None = None
 
 
@@ -323,6 +331,15 @@ class Bed:
                 "-p", "start_paused:=true", "-p", f"record_path:={bag}"]
         if self.config.breath_waveforms:
             argv += ["-p", "breath_waveforms:=true"]
+        if self.config.device_on:  # the device node sits between patient and controller
+            for name in DEVICE_TOPICS:
+                argv += ["-r", f"{name}:={DEVICE_PREFIX}/{name}"]
+        return argv
+
+    def device_argv(self) -> list[str]:
+        argv = [sys.executable, "-m", "preterm_lung_sim.trial.device_node", "--ros-args"]
+        for name, value in self.config.device.items():
+            argv += ["-p", f"{name}:={float(value)!r}"]
         return argv
 
     def controller_argv(self) -> list[str]:
@@ -374,6 +391,9 @@ class Bed:
         except TrialError as exc:
             self._fault(result, "controller_not_started", str(exc), 0.0)
             return
+        device = None
+        if cfg.device_on:
+            device = self._start(self.device_argv(), "device.log")
         if not self._wait(lambda: monitor.snapshot()[2] > 0, cfg.start_timeout_s, [patient]):
             if self.stop.is_set():
                 result.status = "interrupted"
@@ -382,6 +402,13 @@ class Bed:
                    else f"no diagnostics within {cfg.start_timeout_s:g} s")
             self._fault(result, "patient_not_started", f"patient did not start: {why} "
                         f"(see {self.dir.name}/patient.log)", None)
+            return
+
+        if device is not None and not self._wait(
+                lambda: monitor.subscribers(f"{DEVICE_PREFIX}/breath") > 0
+                and monitor.publishers("/breath") > 0, cfg.start_timeout_s, [patient, device]):
+            self._fault(result, "device_not_started", "the device node did not start "
+                        f"(see {self.dir.name}/device.log)", None)
             return
 
         def has_pub() -> bool:
@@ -428,7 +455,7 @@ class Bed:
             self._fault(result, "patient_not_started", "the patient's pause service did not "
                         "answer", 0.0)
             return
-        self._watch(monitor, result, patient, ctrl)
+        self._watch(monitor, result, patient, ctrl, device)
 
     def _wait(self, predicate: Callable[[], bool], timeout_s: float,
               procs: list[subprocess.Popen[bytes]]) -> bool:
@@ -442,7 +469,7 @@ class Bed:
         return predicate()
 
     def _watch(self, monitor: Monitor, result: BedResult, patient: subprocess.Popen[bytes],
-               ctrl: subprocess.Popen[bytes]) -> None:
+               ctrl: subprocess.Popen[bytes], device: subprocess.Popen[bytes] | None) -> None:
         horizon = self.scenario.horizon_s
         count = -1
         sim = 0.0
@@ -477,6 +504,11 @@ class Bed:
                 self._fault(result, "controller_exited",
                             f"controller {_describe_exit(ctrl.returncode)} at t = {sim:.1f} s "
                             f"(see {self.dir.name}/controller.log)", sim)
+                return
+            if device is not None and device.poll() is not None:
+                self._fault(result, "device_exited",
+                            f"device node {_describe_exit(device.returncode)} at t = {sim:.1f} s "
+                            f"(see {self.dir.name}/device.log)", sim)
                 return
             if time.monotonic() - self.t0 > self.config.max_wall_s:
                 self._fault(result, "wall_limit", f"bed exceeded {self.config.max_wall_s:g} s "

@@ -204,7 +204,8 @@ def _score(result: BedResult, scenario: TrialScenario, config: BedConfig | None 
     read_error = None
     if result.bag.exists():
         try:
-            data = read_bag(result.bag)
+            data = read_bag(result.bag, "/_device" if config is not None and config.device_on
+                            else "")
         except Exception as exc:  # noqa: BLE001 - a broken bag is a bed fault, not a crash
             read_error = f"recording unreadable: {str(exc).splitlines()[0] if str(exc) else exc}"
     entry = score_bed(data, scenario.horizon_s, scenario.trigger_frec, cpap0, larynx0,
@@ -320,7 +321,8 @@ def build_scorecard(opts: TrialOptions, controllers: list[ControllerSpec],
                   "scenarios": [s.to_dict() for s in opts.suite.scenarios]},
         "mode": {"mode": opts.bed.mode, "real_time_factor": 0.0 if opts.bed.mode == "lockstep"
                  else opts.bed.rtf, "publish_mode": opts.bed.publish_mode,
-                 "breath_waveforms": opts.bed.breath_waveforms},
+                 "breath_waveforms": opts.bed.breath_waveforms,
+                 "device": dict(opts.bed.device) if opts.bed.device_on else None},
         "controller": {"label": opts.controller.label, "command": opts.controller.display()},
         "references": [c.label for c in controllers if c.reference],
         "reference_aliases": dict(aliases or {}),

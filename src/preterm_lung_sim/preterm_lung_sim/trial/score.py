@@ -63,17 +63,23 @@ class BedData:
         return BedData(z, z, z, z, z, z.astype(bool), z.astype(bool))
 
 
-def read_bag(path: Path) -> BedData:
-    """Breaths, applied commands and rejection counts of a bed's bag."""
+def read_bag(path: Path, prefix: str = "") -> BedData:
+    """Breaths, applied commands and rejection counts of a bed's bag.
+
+    ``prefix``: the patient's topics were remapped under it (device realism:
+    ``/_device``); the patient's own, noise-free values are scored.
+    """
     from preterm_lung_sim.recording.bag_reader import open_bag
 
     bag = open_bag(path)
+    canonical = {f"{prefix}{t}": t for t in ("/breath", *COMMAND_TOPICS)}
     rows: list[tuple[float, ...]] = []
     commands: dict[str, list[tuple[float, float]]] = {t: [] for t in COMMAND_TOPICS}
     rejections: list[tuple[float, int]] = []
     last_rejected = 0
-    topics = [t for t in ("/breath", *COMMAND_TOPICS, "/diagnostics") if t in bag.topics]
-    for topic, log_ns, msg in bag.messages(topics):
+    topics = [t for t in (*canonical, "/diagnostics") if t in bag.topics]
+    for raw_topic, log_ns, msg in bag.messages(topics):
+        topic = canonical.get(raw_topic, raw_topic)
         if topic == "/breath":
             rows.append((msg.start_time_s + msg.duration_s, msg.duration_s, msg.f_rec_ei,
                          msg.eelv_ml, msg.minute_ventilation_ml_min, float(msg.apnea),
