@@ -127,3 +127,48 @@ def test_simulate_record_then_analyze_reports_the_same_ttf(tmp_path: Path) -> No
     assert result["ttf_hours"] == pytest.approx(simulated["ttf_hours"], rel=1e-9)
     assert result["breaths"] == simulated["breaths"]
     assert result["truncated"] is False
+
+
+def test_steady_state_json_reports_end_expiratory_and_inspiratory_volume() -> None:
+    out = cli("steady-state", "high_cw", "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert 23.0 < result["eelv_ml"] < result["eilv_ml"] < 40.0
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (("calibrate", "--free", "gain,k_u"), "--free"),
+    (("calibrate", "--free", "gain,gain"), "--free"),
+    (("calibrate", "--fit", "s99"), "cell 's99'"),
+    (("calibrate", "--score", "s3:sometimes"), "unknown variant"),
+    (("calibrate", "--candidates", "nonsense"), "--candidates"),
+    (("calibrate", "--cap", "0.5"), "--cap"),
+    (("calibrate", "--fit", "s3", "--free", "gain,d_f_rate"), "at least as many fit cells"),
+])
+def test_calibrate_errors_are_one_line_exit_2(args: tuple[str, ...], needle: str) -> None:
+    out = cli(*args)
+    assert out.returncode == 2, out.stderr
+    assert needle in out.stderr and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_calibrate_lists_candidates() -> None:
+    from preterm_lung_sim.model.calibration import CANDIDATES, DEFAULT_CANDIDATE
+
+    out = cli("calibrate", "--list")
+    assert out.returncode == 0, out.stderr
+    names = [line.split()[0] for line in out.stdout.splitlines()]
+    assert names == list(CANDIDATES) and DEFAULT_CANDIDATE in names
+
+
+@pytest.mark.slow
+def test_calibrate_fits_on_fit_cells_and_scores_only_held_out_cells() -> None:
+    out = cli("calibrate", "--candidates", "literal_ei", "--fit", "s3", "--score", "s3 s4",
+              "--json", "--jobs", "2")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["held_out"] == ["s4:constant"]  # the fit cell is not scored
+    (row,) = result["results"]
+    assert row["fit_cells"]["s3:constant"] == pytest.approx(1.0, abs=0.005)
+    assert list(row["score_cells"]) == ["s4:constant"]
+    assert row["score_n"] == 1

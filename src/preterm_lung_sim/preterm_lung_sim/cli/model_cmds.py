@@ -391,7 +391,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if not (args.cap > 1.0 and math.isfinite(args.cap)):
         raise CliError(f"--cap = {args.cap!r} must be a number above 1")
     free = tuple(f for f in args.free.replace(" ", "").split(",") if f)
-    if not 1 <= len(free) <= 2 or len(set(free)) != len(free):
+    if (not 1 <= len(free) <= 2 or len(set(free)) != len(free)
+            or any(f not in cal.FREE_PARAMETERS for f in free)):
         raise CliError(f"--free = {args.free!r}: give one or two of "
                        f"{', '.join(cal.FREE_PARAMETERS)}")
     names = args.candidates or list(cal.CANDIDATES)
@@ -399,13 +400,17 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if unknown:
         raise CliError(f"--candidates: unknown {', '.join(unknown)} (see --list)")
     fit_cells = cal.parse_cells(args.fit)
+    if len(free) > len(fit_cells):
+        raise CliError(f"--free: {len(free)} free parameters need at least as many fit cells "
+                       f"(--fit gives {len(fit_cells)})")
     score_cells = [c for c in cal.parse_cells(args.score) if c not in fit_cells]
     cv_cells = cal.parse_cells(args.cv_cells) if args.cv else []
     start = time.perf_counter()
     results = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool, tqdm(
             total=len(names) * (1 + (len(dict.fromkeys(c[0] for c in cv_cells)))),
-            desc="calibrate", unit="fit", file=sys.stderr, disable=args.json) as bar:
+            desc="calibrate", unit="fit", file=sys.stderr,
+            disable=args.json or not sys.stderr.isatty()) as bar:
         for name in names:
             result = cal.evaluate(name, cal.CANDIDATES[name], fit_cells, score_cells, free,
                                   args.cap, pool)

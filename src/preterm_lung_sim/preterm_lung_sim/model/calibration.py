@@ -227,7 +227,7 @@ def fit(candidate: dict[str, Any], fit_cells: Sequence[Cell], free: Sequence[str
     """Fit the free parameters to log(TTF/paper) = 0 over ``fit_cells`` (log space).
 
     One free parameter: secant root of the mean log error (TTF falls
-    monotonically with the gain). Two: scipy's trust-region least squares.
+    monotonically with the gain). Two: damped Gauss-Newton least squares.
     """
     for name in free:
         if name not in FREE_PARAMETERS:
@@ -258,18 +258,50 @@ def fit(candidate: dict[str, Any], fit_cells: Sequence[Cell], free: Sequence[str
                              math.log(x0[free[0]]), *map(math.log, FREE_PARAMETERS[free[0]]))
         logs = [log_x]
     else:
-        from scipy.optimize import least_squares
-
         lo = [math.log(FREE_PARAMETERS[n][0]) for n in free]
         hi = [math.log(FREE_PARAMETERS[n][1]) for n in free]
-        start_logs = [min(max(math.log(x0[n]), a + 1e-6), b - 1e-6)
-                      for n, a, b in zip(free, lo, hi, strict=True)]
-        result = least_squares(residuals, start_logs, bounds=(lo, hi), diff_step=0.02,
-                               xtol=1e-3, ftol=1e-4, max_nfev=40)
-        logs = list(result.x)
+        start_logs = [min(max(math.log(x0[n]), a), b) for n, a, b in zip(free, lo, hi,
+                                                                         strict=True)]
+        logs = _gauss_newton(residuals, start_logs, lo, hi)
     values = {n: float(math.exp(v)) for n, v in zip(free, logs, strict=True)}
     ttf = run_cells(fit_cells, merge(candidate, free_overrides(values)), cap, pool)
     return Fit(values, list(fit_cells), ttf, evaluations + 1)
+
+
+def _gauss_newton(residuals: Callable[[Sequence[float]], list[float]], x: list[float],
+                  lo: Sequence[float], hi: Sequence[float], step: float = 0.05,
+                  iterations: int = 12) -> list[float]:
+    """Damped Gauss-Newton in log-parameter space with forward differences.
+
+    The step (0.05 in log, 5%) is large enough that breath-quantised TTFs
+    (a change of one breath in ~1000) do not look flat.
+    """
+    import numpy as np
+
+    r = np.array(residuals(x))
+    for _ in range(iterations):
+        if float(np.max(np.abs(r))) < 0.002:
+            break
+        jac = np.empty((len(r), len(x)))
+        for j in range(len(x)):
+            xj = list(x)
+            xj[j] += step if xj[j] + step <= hi[j] else -step
+            jac[:, j] = (np.array(residuals(xj)) - r) / (xj[j] - x[j])
+        dx = np.linalg.lstsq(jac, -r, rcond=None)[0]
+        dx *= min(1.0, 1.0 / max(float(np.max(np.abs(dx))), 1e-12))  # at most e^1 per step
+        for _ in range(4):
+            trial = [min(max(xi + di, a), b) for xi, di, a, b in zip(x, dx, lo, hi,
+                                                                     strict=True)]
+            r_trial = np.array(residuals(trial))
+            if float(np.sum(r_trial ** 2)) < float(np.sum(r ** 2)):
+                x, r = trial, r_trial
+                break
+            dx *= 0.5
+        else:
+            break
+        if float(np.max(np.abs(dx))) < 1e-3:
+            break
+    return x
 
 
 def _secant_root(f: Callable[[float], float], x1: float, lo: float, hi: float) -> float:
@@ -372,17 +404,28 @@ def loco_cv(candidate: dict[str, Any], cells: Sequence[Cell], free: Sequence[str
             cap: float = 3.0, pool: Executor | None = None,
             start: dict[str, float] | None = None,
             progress: Callable[[str], None] | None = None) -> tuple[list[dict[str, Any]], Score]:
-    """Leave-one-condition-out: refit without each simulation, predict its cells."""
+    """Leave-one-condition-out: refit without each simulation, predict its cells.
+
+    With one free parameter every cell is first simulated at three values
+    around ``start`` (x exp(-0.15), x1, x exp(0.15)); each fold's fit (zero
+    mean log error over its training cells, as :func:`fit`) is solved on the
+    cells' quadratic interpolants of log error in log parameter, and the
+    left-out cells are then simulated at the fold's value. A fold whose root
+    leaves the interpolated range is refitted by simulation.
+    """
     conditions = list(dict.fromkeys(c[0] for c in cells))
     folds: list[dict[str, Any]] = []
     predicted: dict[Cell, float | None] = {}
+    fold_fit = _interpolated_fold_fit(candidate, cells, free, start, cap, pool)
     for cond in conditions:
         train = [c for c in cells if c[0] != cond]
         test = [c for c in cells if c[0] == cond]
         if len(train) < len(free):
             raise ParameterError(f"cross-validation: leaving out {cond} leaves {len(train)} "
                                  f"cells for {len(free)} parameters")
-        fitted = fit(candidate, train, free, start, cap, pool)
+        values = fold_fit(train) if fold_fit is not None else None
+        fitted = (Fit(values, train, {}, 0) if values is not None
+                  else fit(candidate, train, free, start, cap, pool))
         ttf = run_cells(test, merge(candidate, free_overrides(fitted.values)), cap, pool)
         predicted.update(ttf)
         folds.append({"left_out": cond, "fitted": fitted.values,
@@ -390,6 +433,48 @@ def loco_cv(candidate: dict[str, Any], cells: Sequence[Cell], free: Sequence[str
         if progress is not None:
             progress(cond)
     return folds, Score(predicted, cap)
+
+
+CV_LOG_STEP = 0.15
+
+
+def _interpolated_fold_fit(
+    candidate: dict[str, Any], cells: Sequence[Cell], free: Sequence[str],
+    start: dict[str, float] | None, cap: float, pool: Executor | None,
+) -> Callable[[Sequence[Cell]], dict[str, float] | None] | None:
+    """Fold fitter for one free parameter (see :func:`loco_cv`); None for two."""
+    if len(free) != 1:
+        return None
+    from scipy.optimize import brentq
+
+    name = free[0]
+    centre = (start or {}).get(name) or fit(candidate, cells, free, None, cap, pool).values[name]
+    nodes = [math.log(centre) + d for d in (-CV_LOG_STEP, 0.0, CV_LOG_STEP)]
+    errors = {}
+    for u in nodes:
+        ttf = run_cells(cells, merge(candidate, free_overrides({name: math.exp(u)})), cap, pool)
+        errors[u] = {c: log_error(ttf[c], c, cap) for c in cells}
+
+    def interpolated(c: Cell, u: float) -> float:  # Lagrange through the three nodes
+        total = 0.0
+        for i, ui in enumerate(nodes):
+            w = 1.0
+            for j, uj in enumerate(nodes):
+                if j != i:
+                    w *= (u - uj) / (ui - uj)
+            total += w * errors[ui][c]
+        return total
+
+    def fold(train: Sequence[Cell]) -> dict[str, float] | None:
+        def mean(u: float) -> float:
+            return sum(interpolated(c, u) for c in train) / len(train)
+
+        lo, hi = nodes[0] - CV_LOG_STEP, nodes[-1] + CV_LOG_STEP
+        if mean(lo) * mean(hi) > 0.0:
+            return None
+        return {name: float(math.exp(brentq(mean, lo, hi, xtol=1e-6)))}
+
+    return fold
 
 
 def _validate_candidate(candidate: dict[str, Any]) -> None:
