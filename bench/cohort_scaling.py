@@ -30,6 +30,7 @@ import dataclasses
 import json
 import os
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -61,7 +62,7 @@ def high_cw_spec(patients: int, seed: int = 1) -> CohortSpec:
 
 def serial_wall(spec: CohortSpec) -> tuple[float, float]:
     """(wall s, summed per-patient s) of every patient run in this process."""
-    values = design(spec)
+    values = spec.arm_values(0, design(spec))
     arm = spec.arms[0]
     run_patient(arm.base, {}, 0.001)  # load the compiled kernels first
     start = time.perf_counter()
@@ -85,13 +86,17 @@ def dask_wall(spec: CohortSpec, workers: int, batch_size: int | None = None) -> 
             rows = results.read_results(tmp / "run")
         assert stats.complete and (rows["status"] == "ok").all()
         busy = float(rows["wall_s"].sum())
+        cpu = float(rows["cpu_s"].sum())
         return {"wall_s": stats.wall_s, "batch_size": stats.batch_size,
                 "patients_per_s": spec.n_rows / stats.wall_s,
                 "wall_s_per_patient": float(rows["wall_s"].mean()),
                 "cpu_s_per_patient": float(rows["cpu_s"].mean()),
                 # worker time not spent inside a patient: scheduling, transfer, Parquet
                 # writes the worker waits for, the tail where one worker is idle
-                "idle_ms_per_patient": (stats.wall_s * workers - busy) / spec.n_rows * 1e3}
+                "idle_ms_per_patient": (stats.wall_s * workers - busy) / spec.n_rows * 1e3,
+                # CPU the patients actually got per wall second: < workers when the
+                # machine is shared (the other load takes the rest)
+                "cores_obtained": cpu / stats.wall_s}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -105,6 +110,7 @@ def cold_1000(spec: CohortSpec, workers: int) -> dict[str, Any]:
         wall = time.perf_counter() - start
         rows = results.read_results(tmp / "run")
         return {"wall_s": wall, "engine_wall_s": stats.wall_s, "rows": len(rows),
+                "cores_obtained": float(rows["cpu_s"].sum()) / wall,
                 "failed": int(rows["failed"].sum()), "batch_size": stats.batch_size,
                 "ttf_median_h": float(rows["ttf_s"].median() / 3600.0),
                 "wall_s_per_patient": float(rows["wall_s"].mean()),
@@ -119,6 +125,7 @@ def main() -> int:
     ap.add_argument("--scaling-patients", type=int, default=64,
                     help="patients for the 1-vs-2 worker comparison (default 64)")
     args = ap.parse_args()
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started with SIGINT ignored
     cores = os.cpu_count() or 1
     print(f"cores: {cores}; load average (1 min) at start: {load():.2f}")
     small = high_cw_spec(args.scaling_patients, seed=2)
@@ -137,7 +144,9 @@ def main() -> int:
           f"(batch {two['batch_size']})  [load {l0:.2f} -> {load():.2f}]")
     ratio = two["patients_per_s"] / one["patients_per_s"]
     overhead_ms = (one["wall_s"] - serial_s) / small.n_rows * 1e3
-    print(f"throughput 2 vs 1 workers: x{ratio:.2f} (goal >= 1.8)")
+    print(f"throughput 2 vs 1 workers: x{ratio:.2f} (goal >= 1.8); CPU obtained by the "
+          f"patients: {one['cores_obtained']:.2f} cores with 1 worker, "
+          f"{two['cores_obtained']:.2f} with 2")
     print(f"scheduling overhead per patient (1-worker Dask - serial): {overhead_ms:.1f} ms "
           f"= {overhead_ms / (serial_s / small.n_rows * 1e3):.1%} of a patient; worker idle "
           f"time per patient (wall x workers - time in patients): 1 worker "
@@ -148,7 +157,8 @@ def main() -> int:
     cold = cold_1000(big, 2)
     print(f"{big.n_rows} high-C_w patients to failure on 2 workers: {cold['wall_s']:.1f} s wall "
           f"incl. cluster start (goal < 180 s); {cold['failed']} failed, median TTF "
-          f"{cold['ttf_median_h']:.3f} h, batch {cold['batch_size']}  "
+          f"{cold['ttf_median_h']:.3f} h, batch {cold['batch_size']}, CPU obtained "
+          f"{cold['cores_obtained']:.2f} cores  "
           f"[load {l0:.2f} -> {load():.2f}]")
 
     # On paper: 1e6 patients on 100 dedicated workers, from the measured CPU time per

@@ -21,6 +21,7 @@
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import logging
 import math
 import os
@@ -69,22 +70,20 @@ class RunStats:
         return self.done_before + self.rows_written >= self.total_rows
 
 
-def plan_batches(spec: CohortSpec, done: set[int], batch_size: int) -> list[Batch]:
-    """Batches (one arm each) of every patient id not in ``done``, in id order."""
+def plan_batches(spec: CohortSpec, done: set[int], batch_size: int) -> Iterator[Batch]:
+    """Batches (one arm each) of every patient id not in ``done``, in id order (lazily)."""
     values = design(spec)
     names = tuple(spec.parameter_names)
-    batches: list[Batch] = []
     for a, arm in enumerate(spec.arms):
         arm_values = spec.arm_values(a, values)
         todo = [s for s in range(spec.patients) if a * spec.patients + s not in done]
         for i in range(0, len(todo), batch_size):
             samples = todo[i:i + batch_size]
-            batches.append(Batch(
+            yield Batch(
                 arm=arm.name, base=arm.base, max_hours=arm.max_hours, parameter_names=names,
                 patient_ids=tuple(a * spec.patients + s for s in samples),
                 sample_indices=tuple(samples),
-                values=tuple(tuple(float(v) for v in arm_values[s]) for s in samples)))
-    return batches
+                values=tuple(tuple(float(v) for v in arm_values[s]) for s in samples))
 
 
 def auto_batch_size(remaining: int, threads: int) -> int:
@@ -133,6 +132,9 @@ def open_client(scheduler: str | None = None, n_workers: int | None = None,
             client.close()
         return
     workers = n_workers or os.cpu_count() or 1
+    if dashboard and importlib.util.find_spec("bokeh") is None:
+        raise ParameterError("--dashboard needs the 'bokeh' package (not installed: "
+                             "pip install 'bokeh>=3.1')")
     if workers < 1:
         raise ParameterError(f"--workers = {workers}: must be at least 1")
     cluster = LocalCluster(
@@ -181,7 +183,11 @@ def run_cohort(spec: CohortSpec, out: str | Path, *, client: Any = None,
     ctx: Any = (open_client(scheduler, n_workers, dashboard) if owned
                 else contextlib.nullcontext(client))
     with ctx as cl:
-        cl.register_plugin(WarmUp(ignore_sigint=owned))
+        try:
+            cl.register_plugin(WarmUp(ignore_sigint=owned))
+        except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on a worker
+            raise ParameterError(f"the Dask workers cannot load the model ({type(exc).__name__}: "
+                                 f"{exc}); every worker needs the project installed") from None
         threads = _threads(cl)
         stats.workers = threads
         size = batch_size or spec.batch_size or auto_batch_size(remaining, threads)
@@ -194,14 +200,14 @@ def run_cohort(spec: CohortSpec, out: str | Path, *, client: Any = None,
     return stats
 
 
-def _submit_all(client: Any, batches: list[Batch], spec: CohortSpec, out: Path,
+def _submit_all(client: Any, batches: Iterator[Batch], spec: CohortSpec, out: Path,
                 stats: RunStats, threads: int, progress: bool,
                 on_batch: Callable[[RunStats], None] | None) -> None:
     from distributed import as_completed
     from tqdm import tqdm
 
     names = spec.parameter_names
-    queue = iter(batches)
+    queue = batches
     limit = max(2, IN_FLIGHT_PER_THREAD * threads)
     first = [client.submit(run_batch, b, pure=False, key=_key(b))
              for b in _take(queue, limit)]
