@@ -65,9 +65,12 @@ def test_analyze_json_plots_csv(bags: dict[str, Path], ros_env: dict[str, str],
 
 
 def test_analyze_text(bags: dict[str, Path], ros_env: dict[str, str]) -> None:
+    ref = Patient(S3)
+    ref.run(1.0)
     out = run_cli(ros_env, "analyze", bags["s3"])
     assert out.returncode == 0, out.stderr
-    assert "time to failure: 0.3" in out.stdout and "scenario: s3" in out.stdout
+    ttf = f"time to failure: {ref.failure_time_s / 3600.0:.4f} h\n"
+    assert ttf in out.stdout and "scenario: s3" in out.stdout
     assert "truncated" not in out.stdout
 
 

@@ -1,9 +1,11 @@
 """Fault matrix, recordings: corrupt chunks, foreign bags, bad files, closed pipes (issue 8).
 
 Real processes (``preterm-lung analyze`` / ``replay``) on real files: a bag
-recorded by ``preterm-lung simulate s3 --record`` (0.30 h to failure, 19
-chunks of 60 simulated seconds) with one bit flipped inside chunk k, bags
-written by another tool, broken metadata.yaml files.
+recorded by ``preterm-lung simulate s3 --record`` (about 0.30 h to failure,
+19 chunks of 60 simulated seconds) with one bit flipped inside chunk k, bags
+written by another tool, broken metadata.yaml files.  Expected figures come
+from the intact recording itself (the model may change; the reader must not
+lose or invent breaths).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import shutil
 import struct
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -26,7 +29,7 @@ from preterm_lung_sim.recording.definitions import BREATH_METRICS, schema_text
 
 _SCRIPT = REPO / ".venv" / "bin" / "preterm-lung"
 CLI = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "preterm_lung_sim.cli.main"]
-BREATHS_S3 = 1080  # s3, constant f: failure at the end of breath 1080 (0.30 h)
+NS = 1_000_000_000
 
 
 def run_cli(env: dict[str, str], *args: object,
@@ -44,14 +47,42 @@ def one_error_line(out: subprocess.CompletedProcess, command: str) -> str:
     return lines[0]
 
 
+@dataclass
+class Recorded:
+    """The intact recording and what the run reported."""
+
+    bag: Path
+    breaths: int
+    ttf_hours: float
+    breath_ns: list[int]  # log time (= end) of every recorded breath
+    breaths_in_chunk: dict[int, int]  # chunk start offset -> /breath messages it holds
+
+    def lost(self, chunk_offset: int) -> int:
+        return self.breaths_in_chunk[chunk_offset]
+
+
 @pytest.fixture(scope="module")
-def s3_bag(tmp_path_factory: pytest.TempPathFactory, ros_env: dict[str, str]) -> Path:
+def s3(tmp_path_factory: pytest.TempPathFactory, ros_env: dict[str, str]) -> Recorded:
     """A real ``simulate s3 --record`` bag."""
     bag = tmp_path_factory.mktemp("faults") / "s3"
     out = run_cli(ros_env, "simulate", "s3", "--record", bag, "--json")
     assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout)["breaths"] == BREATHS_S3
-    return bag
+    run = json.loads(out.stdout)
+    opened = open_bag(bag)
+    times = [t for _, _, t, _ in opened.raw_messages(["/breath"])]
+    assert len(times) == run["breaths"] > 600 and run["ttf_hours"] is not None
+    chunks = _chunks(bag / "s3_0.mcap")
+    views = list(opened.iter_chunks(["/breath"]))  # one per chunk index, in file order
+    assert len(views) == len(chunks)
+    per_chunk = {c.chunk_start_offset: sum(len(rows) for rows in v.index.values())
+                 for c, v in zip(chunks, views, strict=True)}
+    assert sum(per_chunk.values()) == len(times)
+    return Recorded(bag, run["breaths"], run["ttf_hours"], times, per_chunk)
+
+
+@pytest.fixture(scope="module")
+def s3_bag(s3: Recorded) -> Path:
+    return s3.bag
 
 
 def _chunks(mcap: Path) -> list:
@@ -82,40 +113,44 @@ def _flipped(src: Path, dst: Path, k: int, *, where: str = "data", cut_summary: 
 
 @pytest.mark.parametrize("where,cut", [("data", False), ("data", True), ("length", True)],
                          ids=["crc-indexed", "crc-scan", "framing-scan"])
-def test_corrupt_chunk_is_skipped_and_reported(s3_bag: Path, ros_env: dict[str, str],
+def test_corrupt_chunk_is_skipped_and_reported(s3: Recorded, ros_env: dict[str, str],
                                                tmp_path: Path, where: str, cut: bool) -> None:
     """A bit flipped in chunk 7: every other chunk is read; the lost span is the chunk's."""
     k = 7
-    bag, ci = _flipped(s3_bag, tmp_path / "bad", k, where=where, cut_summary=cut)
+    bag, ci = _flipped(s3.bag, tmp_path / "bad", k, where=where, cut_summary=cut)
     out = run_cli(ros_env, "analyze", bag, "--json", "--csv", tmp_path / "series.csv")
     assert out.returncode == 0, out.stderr  # the failure is after the gap: the TTF is certain
     got = json.loads(out.stdout)
     lost_s = (ci.message_start_time * 1e-9, ci.message_end_time * 1e-9)
     # every breath of the other 18 chunks, including all those after the bad one
-    expected = BREATHS_S3 - round(lost_s[1] - lost_s[0])  # 1 breath per second in s3
-    assert got["breaths"] == expected
+    lost = s3.lost(ci.chunk_start_offset)
+    assert 50 <= lost <= 61  # ~1 breath per second in s3
+    assert got["breaths"] == s3.breaths - lost
     [span] = got["lost_spans"]
     assert span["start_s"] == pytest.approx(lost_s[0], abs=0.02)
     assert span["end_s"] == pytest.approx(lost_s[1], abs=0.02)
-    assert got["ttf_hours"] == pytest.approx(0.30, abs=1e-9) and got["ttf_uncertain"] is False
+    assert got["ttf_hours"] == pytest.approx(s3.ttf_hours, abs=1e-9)
+    assert got["ttf_uncertain"] is False
     assert got["truncated"] is cut
     rows = (tmp_path / "series.csv").read_text().splitlines()[1:]
     header = (tmp_path / "series.csv").read_text().splitlines()[0].split(",")
     t_end = [float(r.split(",")[header.index("t_end_s")]) for r in rows]
     assert not any(lost_s[0] < t <= lost_s[1] for t in t_end)  # nothing invented in the gap
-    assert max(t_end) == pytest.approx(BREATHS_S3, abs=1e-6)  # read up to the last breath
+    assert max(t_end) == pytest.approx(s3.breath_ns[-1] / NS, abs=1e-6)  # up to the last
     assert f"lost simulated {lost_s[0]:.2f} s" in out.stderr
     assert "Traceback" not in out.stderr
 
 
-def test_corrupt_chunk_over_the_failure_makes_ttf_uncertain(s3_bag: Path,
+def test_corrupt_chunk_over_the_failure_makes_ttf_uncertain(s3: Recorded,
                                                             ros_env: dict[str, str],
                                                             tmp_path: Path) -> None:
     """The chunk holding the failing breath is lost: exit 3 and the interval, not 'not reached'."""
-    chunks = _chunks(s3_bag / "s3_0.mcap")
-    k = next(i for i, c in enumerate(chunks) if c.message_end_time >= BREATHS_S3 * 10**9
-             and c.message_start_time < BREATHS_S3 * 10**9)
-    bag, ci = _flipped(s3_bag, tmp_path / "bad", k)
+    chunks = _chunks(s3.bag / "s3_0.mcap")
+    fail_ns = s3.breath_ns[-1]  # the run stops at the failing breath
+    assert fail_ns / 3.6e12 == pytest.approx(s3.ttf_hours, abs=1e-9)
+    k = next(i for i, c in enumerate(chunks)
+             if c.message_start_time <= fail_ns <= c.message_end_time)
+    bag, ci = _flipped(s3.bag, tmp_path / "bad", k)
     out = run_cli(ros_env, "analyze", bag, "--json")
     assert out.returncode == 3, out.stderr
     got = json.loads(out.stdout)
@@ -128,14 +163,14 @@ def test_corrupt_chunk_over_the_failure_makes_ttf_uncertain(s3_bag: Path,
     assert "UNCERTAIN" in text.stdout and "not reached" not in text.stdout
 
 
-def test_corrupt_chunk_random_flips_never_lose_other_chunks(s3_bag: Path,
+def test_corrupt_chunk_random_flips_never_lose_other_chunks(s3: Recorded,
                                                             tmp_path: Path) -> None:
     """Bits flipped anywhere in a chunk (header or data): at most that chunk is lost."""
     import random
 
     from preterm_lung_sim.recording.analysis import analyze_bag
 
-    mcap = s3_bag / "s3_0.mcap"
+    mcap = s3.bag / "s3_0.mcap"
     original = mcap.read_bytes()
     chunks = _chunks(mcap)
     rng = random.Random(8)
@@ -148,9 +183,9 @@ def test_corrupt_chunk_random_flips_never_lose_other_chunks(s3_bag: Path,
         path = tmp_path / f"flip{trial}.mcap"
         path.write_bytes(bytes(data))
         result = analyze_bag(path)
-        lost = round(sum((g.end_s or 0) - (g.start_s or 0) for g in result.gaps))
         assert len(result.gaps) <= 1
-        assert result.breaths >= BREATHS_S3 - 60 and result.breaths + lost >= BREATHS_S3 - 1
+        lost = sum(s3.lost(g.offset) for g in result.gaps)
+        assert lost <= 61 and result.breaths == s3.breaths - lost, (trial, result.gaps)
 
 
 # ------------------------------------------------------------------ foreign bags
@@ -209,10 +244,10 @@ def test_chatter_only_is_refused(ros_env: dict[str, str], tmp_path: Path) -> Non
     assert "nothing to analyse" in line and "/chatter (std_msgs/msg/String)" in line
 
 
-def test_foreign_topic_beside_ours_is_named(s3_bag: Path, ros_env: dict[str, str],
+def test_foreign_topic_beside_ours_is_named(s3: Recorded, ros_env: dict[str, str],
                                             tmp_path: Path) -> None:
     """Our /breath plus someone's /chatter: analysed, with a warning naming what was skipped."""
-    payloads = [data for _, _, _, data in open_bag(s3_bag).raw_messages(["/breath"])]
+    payloads = [data for _, _, _, data in open_bag(s3.bag).raw_messages(["/breath"])]
     bag = _write_foreign(tmp_path / "mixed.mcap", {
         "/breath": (BREATH_METRICS, schema_text(BREATH_METRICS), payloads),
         "/chatter": ("std_msgs/msg/String", "string data\n", [_cdr_string("hi")] * 3),
@@ -220,7 +255,7 @@ def test_foreign_topic_beside_ours_is_named(s3_bag: Path, ros_env: dict[str, str
     out = run_cli(ros_env, "analyze", bag, "--json")
     assert out.returncode == 0, out.stderr
     got = json.loads(out.stdout)
-    assert got["breaths"] == BREATHS_S3 and got["ttf_hours"] == pytest.approx(0.30)
+    assert got["breaths"] == s3.breaths and got["ttf_hours"] == pytest.approx(s3.ttf_hours)
     assert "ignored topics that are not the patient's: /chatter (std_msgs/msg/String)" in (
         out.stderr)
 
@@ -232,15 +267,15 @@ def _binary_metadata(src: Path, dst: Path) -> Path:
     return dst
 
 
-def test_binary_metadata_yaml(s3_bag: Path, ros_env: dict[str, str], tmp_path: Path) -> None:
-    bag = _binary_metadata(s3_bag, tmp_path / "binmeta")
+def test_binary_metadata_yaml(s3: Recorded, ros_env: dict[str, str], tmp_path: Path) -> None:
+    bag = _binary_metadata(s3.bag, tmp_path / "binmeta")
     line = one_error_line(run_cli(ros_env, "analyze", bag), "analyze")
     assert "metadata.yaml is not a text file" in line
     line = one_error_line(run_cli(ros_env, "replay", bag), "replay")
     assert "metadata.yaml is not a text file" in line
     direct = run_cli(ros_env, "analyze", bag / "s3_0.mcap", "--json")  # the hint works
     assert direct.returncode == 0, direct.stderr
-    assert json.loads(direct.stdout)["breaths"] == BREATHS_S3
+    assert json.loads(direct.stdout)["breaths"] == s3.breaths
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -276,16 +311,16 @@ def test_unusable_files_one_line(kind: str, ros_env: dict[str, str], tmp_path: P
         one_error_line(run_cli(ros_env, command, path), command)
 
 
-def test_truncated_bag_reports_what_it_holds(s3_bag: Path, ros_env: dict[str, str],
+def test_truncated_bag_reports_what_it_holds(s3: Recorded, ros_env: dict[str, str],
                                              tmp_path: Path) -> None:
     """(Held before issue 8.) Cut in the middle, as after kill -9: exit 0, says truncated."""
-    data = (s3_bag / "s3_0.mcap").read_bytes()
+    data = (s3.bag / "s3_0.mcap").read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
     out = run_cli(ros_env, "analyze", tmp_path / "cut.mcap", "--json")
     assert out.returncode == 0, out.stderr
     got = json.loads(out.stdout)
     assert got["truncated"] is True and got["lost_spans"] == []
-    assert 300 < got["breaths"] < BREATHS_S3
+    assert 300 < got["breaths"] < s3.breaths
     assert "is truncated" in out.stderr
 
 
@@ -304,16 +339,16 @@ def test_analyze_into_closed_pipe_is_quiet(fmt: tuple[str, ...], s3_bag: Path,
 
 # ------------------------------------------------------------------ replay over a gap
 @pytest.mark.ros
-def test_replay_skips_corrupt_chunk_with_warning(s3_bag: Path, ros_env: dict[str, str],
+def test_replay_skips_corrupt_chunk_with_warning(s3: Recorded, ros_env: dict[str, str],
                                                  tmp_path: Path) -> None:
     """replay publishes every readable chunk and names the span it skips."""
     pytest.importorskip("rclpy")
-    bag, ci = _flipped(s3_bag, tmp_path / "bad", 7)
+    bag, ci = _flipped(s3.bag, tmp_path / "bad", 7)
     out = run_cli(ros_env, "replay", bag, "--topics", "/breath", "--rate", "20000",
                   "--delay", "0")
     assert out.returncode == 0, out.stderr
     lost_s = (ci.message_start_time * 1e-9, ci.message_end_time * 1e-9)
-    expected = BREATHS_S3 - round(lost_s[1] - lost_s[0])
+    expected = s3.breaths - s3.lost(ci.chunk_start_offset)
     assert out.stdout.startswith(f"replayed {expected} messages from {bag}; skipped 1 corrupt")
     assert f"skipping simulated {lost_s[0]:.2f}-{lost_s[1]:.2f} s" in out.stderr
     assert "Traceback" not in out.stderr
