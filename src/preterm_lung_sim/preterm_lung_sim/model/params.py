@@ -19,6 +19,7 @@ typed twice.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -527,6 +528,8 @@ def read_yaml(path: str | Path) -> Any:
             f"'{path}' is not a text (UTF-8) file: byte 0x{raw[exc.start]:02x} at offset "
             f"{exc.start}"
         ) from None
+    collecting = gc.isenabled()
+    gc.disable()  # the cyclic GC rescans the growing tree: superlinear (2x at 2 MB); no cycles
     try:
         return yaml.load(text, Loader=_yaml_loader())  # a safe loader (C or Python)
     except yaml.YAMLError as exc:
@@ -534,6 +537,9 @@ def read_yaml(path: str | Path) -> Any:
         raise ParameterError(f"'{path}' is not valid YAML: {_short_message(first)}") from None
     except RecursionError:
         raise ParameterError(f"'{path}' is nested too deeply to be a parameter file") from None
+    finally:
+        if collecting:
+            gc.enable()
 
 
 def load_params(path: str | Path, base: PatientParams | None = None) -> PatientParams:
