@@ -139,6 +139,10 @@ def test_corrupt_chunk_is_skipped_and_reported(s3: Recorded, ros_env: dict[str, 
     assert max(t_end) == pytest.approx(s3.breath_ns[-1] / NS, abs=1e-6)  # up to the last
     assert f"lost simulated {lost_s[0]:.2f} s" in out.stderr
     assert "Traceback" not in out.stderr
+    if where == "data" and not cut:  # the figures show the lost span (shaded, lines broken)
+        plots = run_cli(ros_env, "analyze", bag, "--plot", tmp_path / "figs")
+        assert plots.returncode == 0, plots.stderr
+        assert len(list((tmp_path / "figs").glob("*.png"))) == 4
 
 
 def test_corrupt_chunk_over_the_failure_makes_ttf_uncertain(s3: Recorded,

@@ -159,11 +159,13 @@ def plot_volumes(result: AnalysisResult, path: Path) -> Path | None:
         return None
     hours = result.hours()
     fig, ax = plt.subplots(figsize=(9, 5))
-    ax.plot(hours, result.series["eelv_ml"], color="tab:blue", lw=1.2, label="EELV")
+    ax.plot(*_broken(hours, result.series["eelv_ml"], result), color="tab:blue", lw=1.2,
+            label="EELV")
     ax.set_xlabel("Time [h]")
     ax.set_ylabel("End-expiratory lung volume EELV [ml]", color="tab:blue")
     ax2 = ax.twinx()
-    ax2.plot(hours, result.series["tidal_volume_ml"], color="tab:red", lw=1.0, label="V_T")
+    ax2.plot(*_broken(hours, result.series["tidal_volume_ml"], result), color="tab:red",
+             lw=1.0, label="V_T")
     ax2.set_ylabel("Tidal volume V_T [ml]", color="tab:red")
     _mark_ttf(ax, result)
     ax.set_title(_title(result, "Lung volumes"))
@@ -177,9 +179,9 @@ def plot_compliance(result: AnalysisResult, path: Path) -> Path | None:
         return None
     hours = result.hours()
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
-    ax1.plot(hours, result.series["c_l_ml_cmh2o"], color="tab:green", lw=1.2)
+    ax1.plot(*_broken(hours, result.series["c_l_ml_cmh2o"], result), color="tab:green", lw=1.2)
     ax1.set_ylabel("Dynamic lung compliance C_L [ml/cmH2O]")
-    ax2.plot(hours, result.series["tidal_volume_ml"], color="tab:red", lw=1.0)
+    ax2.plot(*_broken(hours, result.series["tidal_volume_ml"], result), color="tab:red", lw=1.0)
     ax2.set_ylabel("Tidal volume V_T [ml]")
     ax2.set_xlabel("Time [h]")
     for event in result.events:
@@ -203,11 +205,32 @@ def plot_compliance(result: AnalysisResult, path: Path) -> Path | None:
     return _save(fig, path)
 
 
+def _broken(
+    hours: np.ndarray, values: np.ndarray, result: AnalysisResult
+) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) with a NaN at every lost span, so lines do not bridge data that is not there."""
+    x, y = np.asarray(hours, dtype=float), np.asarray(values, dtype=float)
+    ends = [g.end_s / 3600.0 for g in result.gaps if g.end_s is not None]
+    if not ends or len(x) == 0:
+        return x, y
+    at = np.unique(np.searchsorted(x, ends, side="right"))
+    at = at[(at > 0) & (at < len(x))]
+    return np.insert(x, at, np.nan), np.insert(y, at, np.nan)
+
+
 def _mark_ttf(ax: Any, result: AnalysisResult) -> None:
+    for gap in result.gaps:  # lost spans (corrupt chunks) shaded
+        start = 0.0 if gap.start_s is None else gap.start_s / 3600.0
+        if gap.end_s is not None:
+            end = gap.end_s / 3600.0
+        else:  # nothing readable after it: to the end of the data
+            end = float(result.hours()[-1]) if result.breaths else start
+        ax.axvspan(start, end, color="0.85", zorder=0, lw=0)
     if result.ttf_hours is not None:
-        ax.axvline(result.ttf_hours, color="k", lw=1.2)
+        uncertain = result.ttf_uncertain
+        ax.axvline(result.ttf_hours, color="k", lw=1.2, ls="--" if uncertain else "-")
         ax.annotate(
-            f"TTF {result.ttf_hours:.2f} h",
+            f"TTF {result.ttf_hours:.2f} h" + (" (uncertain: data lost)" if uncertain else ""),
             (result.ttf_hours, 0.02),
             xycoords=("data", "axes fraction"),
             fontsize=8,
