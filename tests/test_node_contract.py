@@ -146,7 +146,8 @@ def test_scenario_and_preset_parameters(ros_env, tmp_path: Path) -> None:
                                              *FAST], log=tmp_path / "a.log")
         p2 = start_node(pg, "patient_node", ["-r", "__ns:=/b", "-p", f"scenario:={scen}",
                                              "-p", "publish_mode:=breaths",
-                                             "-p", "breath_waveforms:=true", *FAST],
+                                             "-p", "breath_waveforms:=true",
+                                             "-p", "start_paused:=true", *FAST],
                         log=tmp_path / "b.log")
         client = RosClient("scenario_client")
         try:
@@ -156,6 +157,10 @@ def test_scenario_and_preset_parameters(ros_env, tmp_path: Path) -> None:
             assert parameter_value_to_python(values[0]) == high.chest_wall.d_w_cmh2o
             breath = client.subscribe("/b/breath", BreathMetrics, _qos.BREATH_QOS)
             wave = client.subscribe("/b/breath_waveform", BreathWaveform, _qos.WAVEFORM_QOS)
+            client.wait_for(lambda: client.node.count_publishers("/b/breath") >= 1
+                            and client.node.count_publishers("/b/breath_waveform") >= 1,
+                            START, "the /b patient's publishers", p2)
+            client.pause(False, p2, service="/b/pause")  # breaths are volatile: then resume
             client.wait_for(lambda: len(breath) and breath.last.larynx_resistance_cmh2o_s_l
                             == 200.0, START, "the scenario's braking event", p2)
             client.wait_for(lambda: len(wave) >= 2, 30, "breath waveforms", p2)

@@ -32,7 +32,12 @@ def probe_standard_parameters(name: str) -> None:
     A node that declares its overrides automatically would otherwise get rclpy's
     multi-line complaint logged before the project's one-line message.
     """
-    probe = rclpy.create_node(name)
+    # no parameter services, no rosout: nothing of the probe stays in the graph
+    from rclpy.parameter import Parameter
+
+    probe = rclpy.create_node(name, start_parameter_services=False, enable_rosout=False,
+                              parameter_overrides=[Parameter("start_type_description_service",
+                                                             value=False)])
     probe.destroy_node()
 
 
