@@ -369,3 +369,31 @@ def test_cli_does_not_import_nodes_and_nodes_not_cli(ros_env: dict[str, str]) ->
         out = subprocess.run([sys.executable, "-c", code, module], capture_output=True,
                              text=True, env=ros_env, timeout=60, check=True)
         assert forbidden not in out.stdout, (module, out.stdout)
+
+
+def test_state_only_bag_drops_the_breaths_cut_by_a_lost_span(tmp_path: Path) -> None:
+    """Breaths recomputed from /state: the ones cut by the lost span are dropped, not half-read."""
+    from preterm_lung_sim.model.patient import Patient
+    from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
+    from preterm_lung_sim.recording.analysis import analyze_bag
+    from preterm_lung_sim.recording.batch import record_run
+
+    record_run(Patient(scenario_params(TABLE5["s3"], "constant")), tmp_path / "b",
+               max_hours=0.1, topics=["/state", "/clock"])
+    good = analyze_bag(tmp_path / "b")
+    assert good.source == "state" and good.breaths > 300
+    mcap = tmp_path / "b" / "b_0.mcap"
+    ci = _chunks(mcap)[2]
+    data = bytearray(mcap.read_bytes())
+    data[ci.chunk_start_offset + ci.chunk_length // 2] ^= 0x10
+    (tmp_path / "bad.mcap").write_bytes(bytes(data))
+    bad = analyze_bag(tmp_path / "bad.mcap")
+    [gap] = bad.gaps
+    assert (gap.start_ns, gap.end_ns) == (ci.message_start_time, ci.message_end_time)
+    ref = {int(i): k for k, i in enumerate(good.series["breath_index"])}
+    for name in ("tidal_volume_ml", "eelv_ml", "f_rec_ei", "t_end_s"):
+        got = bad.series[name]
+        want = good.series[name][[ref[int(i)] for i in bad.series["breath_index"]]]
+        assert list(got) == list(want), name  # every breath kept is exactly the intact one
+    lost = good.breaths - bad.breaths
+    assert 60 <= lost <= 63  # the chunk's ~60 breaths plus the two it cut

@@ -267,6 +267,13 @@ class _StateBreaths:
         self.events: list[Event] = []
         self._cur: dict[str, float] | None = None
         self._p_ao: float | None = None
+        self._after_gap = False
+        self._skip_breath: int | None = None
+
+    def gap(self) -> None:
+        """Samples were lost here: the breaths on either side are incomplete, drop them."""
+        self._cur = None
+        self._after_gap = True
 
     def add(self, t: np.ndarray, cols: dict[str, np.ndarray]) -> None:
         index = cols["breath_index"]
@@ -290,6 +297,10 @@ class _StateBreaths:
         b: int,
         index: int,
     ) -> None:
+        if self._after_gap:  # the breath in progress when the lost span ended
+            self._after_gap, self._skip_breath = False, index
+        if index == self._skip_breath:
+            return
         cur = self._cur
         if cur is None or index != cur["breath_index"]:
             self._finish()
@@ -513,7 +524,11 @@ def analyze_bag(path: str | Path, bag: Bag | None = None) -> AnalysisResult:
     waves = _Waveforms()
     commands: list[tuple[float, str, float]] = []
     t_min, t_max = None, None
+    gaps_seen = 0
     for view in bag.iter_chunks(list(readers)):
+        if len(bag.gaps) != gaps_seen:  # the reader skipped a corrupt chunk before this one
+            gaps_seen = len(bag.gaps)
+            state.gap()
         for topic, reader in readers.items():
             got = reader.read(view)
             if got is None:
