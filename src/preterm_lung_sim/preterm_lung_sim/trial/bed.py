@@ -291,8 +291,6 @@ class Bed:
         except OSError as exc:
             log.close()
             raise TrialError(f"cannot start {argv[0]}: {exc.strerror or exc}") from None
-        finally:
-            pass
         self._logs.append(log)
         self.procs.append(proc)
         return proc

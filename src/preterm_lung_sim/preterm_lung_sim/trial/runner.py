@@ -32,6 +32,7 @@ from .bed import (
     BedConfig,
     BedResult,
     ControllerSpec,
+    Fault,
     TrialError,
     package_executable,
 )
@@ -221,8 +222,6 @@ def _score(result: BedResult, scenario: TrialScenario, config: BedConfig | None 
         entry["notes"].append(read_error)
     if result.status in ("fault", "interrupted", "not_run"):
         entry["status"] = result.status
-    if result.status == "horizon" and entry["status"] == "failed":
-        pass  # failure within the horizon seen in the bag
     if result.status == "failed" and entry["status"] == "censored" \
             and entry["scored_span_s"] is not None:
         entry["notes"].append("the patient failed after the horizon")
@@ -259,7 +258,13 @@ def run_trial(opts: TrialOptions) -> TrialResult:
         else:
             bed = Bed(scenario, ctrl, bed_dir, domain, opts.bed, patient_exe, stop,
                       lambda s: progress.update(k, s))
-            results[key] = bed.run()
+            try:
+                results[key] = bed.run()
+            except Exception as exc:  # noqa: BLE001 - one broken bed must not end the trial
+                results[key] = BedResult(scenario.name, ctrl.label, bed_dir, bed_dir / "bag",
+                                         domain, status="fault",
+                                         fault=Fault("trial_error", f"the trial failed to run "
+                                                     f"this bed: {exc!r}", None, 0.0))
         entries[key], plots[key] = _score(results[key], scenario, opts.bed)
         progress.note(f"{scenario.name}/{ctrl.label}: {entries[key]['status']}")
 
