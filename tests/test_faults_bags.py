@@ -379,11 +379,12 @@ def test_state_only_bag_drops_the_breaths_cut_by_a_lost_span(tmp_path: Path) -> 
     from preterm_lung_sim.recording.batch import record_run
 
     record_run(Patient(scenario_params(TABLE5["s3"], "constant")), tmp_path / "b",
-               max_hours=0.1, topics=["/state", "/clock"])
+               max_hours=0.1, topics=["/state", "/clock"], chunk_s=90.25)  # cut mid-breath
     good = analyze_bag(tmp_path / "b")
     assert good.source == "state" and good.breaths > 300
     mcap = tmp_path / "b" / "b_0.mcap"
-    ci = _chunks(mcap)[2]
+    ci = _chunks(mcap)[1]
+    assert ci.message_start_time % NS and ci.message_end_time % NS  # not at breath ends
     data = bytearray(mcap.read_bytes())
     data[ci.chunk_start_offset + ci.chunk_length // 2] ^= 0x10
     (tmp_path / "bad.mcap").write_bytes(bytes(data))
@@ -396,4 +397,5 @@ def test_state_only_bag_drops_the_breaths_cut_by_a_lost_span(tmp_path: Path) -> 
         want = good.series[name][[ref[int(i)] for i in bad.series["breath_index"]]]
         assert list(got) == list(want), name  # every breath kept is exactly the intact one
     lost = good.breaths - bad.breaths
-    assert 60 <= lost <= 63  # the chunk's ~60 breaths plus the two it cut
+    span_s = (ci.message_end_time - ci.message_start_time) / NS
+    assert span_s - 1 <= lost <= span_s + 2  # the chunk's breaths plus the two it cut
