@@ -111,12 +111,17 @@ def _flipped(src: Path, dst: Path, k: int, *, where: str = "data", cut_summary: 
     return dst, ci
 
 
-@pytest.mark.parametrize("where,cut", [("data", False), ("data", True), ("length", True)],
-                         ids=["crc-indexed", "crc-scan", "framing-scan"])
+@pytest.mark.parametrize("k,where,cut", [(7, "data", False), (7, "data", True),
+                                         (7, "length", True), (0, "data", True)],
+                         ids=["crc-indexed", "crc-scan", "framing-scan", "first-chunk-scan"])
 def test_corrupt_chunk_is_skipped_and_reported(s3: Recorded, ros_env: dict[str, str],
-                                               tmp_path: Path, where: str, cut: bool) -> None:
-    """A bit flipped in chunk 7: every other chunk is read; the lost span is the chunk's."""
-    k = 7
+                                               tmp_path: Path, k: int, where: str,
+                                               cut: bool) -> None:
+    """A bit flipped in chunk k: every other chunk is read; the lost span is the chunk's.
+
+    Without a summary the first chunk's loss must not take the schemas and
+    channels with it (the writer also puts them outside the chunks).
+    """
     bag, ci = _flipped(s3.bag, tmp_path / "bad", k, where=where, cut_summary=cut)
     out = run_cli(ros_env, "analyze", bag, "--json", "--csv", tmp_path / "series.csv")
     assert out.returncode == 0, out.stderr  # the failure is after the gap: the TTF is certain
@@ -139,7 +144,7 @@ def test_corrupt_chunk_is_skipped_and_reported(s3: Recorded, ros_env: dict[str, 
     assert max(t_end) == pytest.approx(s3.breath_ns[-1] / NS, abs=1e-6)  # up to the last
     assert f"lost simulated {lost_s[0]:.2f} s" in out.stderr
     assert "Traceback" not in out.stderr
-    if where == "data" and not cut:  # the figures show the lost span (shaded, lines broken)
+    if k == 7 and where == "data" and not cut:  # figures: lost span shaded, lines broken
         plots = run_cli(ros_env, "analyze", bag, "--plot", tmp_path / "figs")
         assert plots.returncode == 0, plots.stderr
         assert len(list((tmp_path / "figs").glob("*.png"))) == 4

@@ -131,11 +131,18 @@ class McapFileWriter:
         self._write(self._record_bytes(Header(profile=profile, library=library)))
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
-        """Add a schema (written into the current chunk, repeated in the summary)."""
+        """Add a schema (written into the current chunk, repeated in the summary).
+
+        The record is also written once outside the chunks (allowed by the MCAP
+        spec), so a reader without a summary still knows it when the chunk that
+        carries it is corrupt.
+        """
         schema_id = len(self._schemas) + 1
         schema = Schema(id=schema_id, name=name, encoding=encoding, data=data)
         self._schemas[schema_id] = schema
-        self._buf += self._record_bytes(schema)
+        record = self._record_bytes(schema)
+        self._write_outside_chunk(record)
+        self._buf += record
         return schema_id
 
     def register_channel(
@@ -151,8 +158,14 @@ class McapFileWriter:
             metadata=dict(metadata),
         )
         self._channels[channel_id] = channel
-        self._buf += self._record_bytes(channel)
+        record = self._record_bytes(channel)
+        self._write_outside_chunk(record)
+        self._buf += record
         return channel_id
+
+    def _write_outside_chunk(self, record: bytes) -> None:
+        """A top-level copy of a schema/channel record, between chunks."""
+        self._write(record)
 
     def add_message(
         self, channel_id: int, sequence: int, log_time: int, publish_time: int, data: bytes
