@@ -33,6 +33,7 @@ SCORE_ROWS: tuple[tuple[str, str, str], ...] = (
     ("command_changes", "command changes", "{:d}"),
     ("rejected_commands", "rejected commands", "{:d}"),
     ("reaction_time_s", "reaction time (sim s)", "{:.3f}"),
+    ("reaction_latency_wall_s", "reaction latency (wall s, free mode)", "{:.3f}"),
     ("breaths", "breaths", "{:d}"),
 )
 OVERALL_ROWS: tuple[tuple[str, str, str], ...] = (
