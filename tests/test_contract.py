@@ -175,6 +175,11 @@ def test_scenario_resolver_forms(tmp_path: Path) -> None:
             load_scenario(bad)
     with pytest.raises(ParameterError, match="directory"):
         load_scenario(str(tmp_path))
+    for text in ("", "/**: {}\n", "/patient:\n  use_sim_time: true\n"):
+        empty = tmp_path / "empty.yaml"
+        empty.write_text(text)
+        with pytest.raises(ParameterError, match="holds no parameters"):
+            load_scenario(str(empty))  # the CLI refuses what the node only warns about
     with pytest.raises(ParameterError, match="unknown scenario 'nope'"):
         load_scenario("nope")
 

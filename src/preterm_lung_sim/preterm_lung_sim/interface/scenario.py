@@ -157,12 +157,16 @@ def parse_events(raw: Any, source: str) -> tuple[Event, ...]:
 
 def _document_mapping(document: Any, source: str) -> dict[str, Any]:
     """The parameter mapping of a ROS 2 parameter file or a plain scenario mapping."""
-    if document is None:
-        return {}
+    if document is None or document == {}:
+        raise ParameterError(f"{source}: the file holds no parameters (empty)")
     if not isinstance(document, dict):
         raise ParameterError(f"{source}: expected a mapping (a scenario or a ROS 2 parameter "
                              "file '/**: ros__parameters:')")
     bodies = [v for v in document.values() if isinstance(v, dict) and "ros__parameters" in v]
+    node_keys = [str(k) for k in document if str(k).startswith("/") or "*" in str(k)]
+    if not bodies and node_keys:  # a ROS 2 parameter file that gives nothing
+        raise ParameterError(f"{source}: entry '{node_keys[0]}' has no 'ros__parameters' "
+                             "mapping: the file holds no parameters")
     if not bodies:
         return dict(document)
     merged: dict[str, Any] = {}
