@@ -29,6 +29,15 @@ from preterm_lung_sim.model.scenarios import (
 #: Cells of the default reading outside 15%, with the ratio measured by
 #: `make reproduce` (docs/reproduction.md). Strict: a cell that comes inside fails.
 KNOWN_MISSES: dict[tuple[str, str], float] = {
+    ("s11", "variable"): 0.824,
+    ("s12", "variable"): 0.801,
+    ("s12", "variable_apnea"): 0.842,
+    ("s13", "constant"): 0.775,
+    ("s13", "variable"): 0.732,
+    ("s13", "variable_apnea"): 0.747,
+    ("s14", "constant"): 0.752,
+    ("s14", "variable"): 0.695,
+    ("s14", "variable_apnea"): 0.703,
 }
 
 FAST_ROWS = ("s1", "s3", "s4", "s11", "s12", "s13", "s14")

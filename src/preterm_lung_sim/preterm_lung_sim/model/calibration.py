@@ -96,7 +96,7 @@ SELECTION_CELLS = ("constant",)
 #: on these cells (``preterm-lung calibrate --candidates literal_ei --fit s3 s13
 #: --free gain,d_f_rate``), values recorded here.
 TWO_PARAMETER_FIT_CELLS = ("s3", "s13")
-TWO_PARAMETER_VALUES = {"gain": 0.0, "d_f_rate": 1.0}
+TWO_PARAMETER_VALUES = {"gain": 0.2146, "d_f_rate": 0.3038}
 
 
 def cell_tags(fit_cells: Sequence[str] = DEFAULT_FIT_CELLS,
@@ -376,11 +376,12 @@ class CandidateResult:
                           for c, t in self.fitted.fit_ttf.items()},
             "score_cells": {cell_name(c): _ratio_or_none(t, c) for c, t in self.score.ttf.items()},
             "score_within_15_percent": self.score.within, "score_n": len(self.score.ttf),
-            "score_rms_log_error": self.score.rms_log_error,
+            "score_rms_log_error": self.score.rms_log_error if self.score.ttf else None,
             "cv": self.cv,
             "cv_within_15_percent": None if self.cv_score is None else self.cv_score.within,
             "cv_n": None if self.cv_score is None else len(self.cv_score.ttf),
-            "cv_rms_log_error": None if self.cv_score is None else self.cv_score.rms_log_error,
+            "cv_rms_log_error": (self.cv_score.rms_log_error if self.cv_score is not None
+                                 and self.cv_score.ttf else None),
         }
 
 
