@@ -80,8 +80,10 @@ def scipy_bdf_ms_per_breath(preset: str, n: int = 20, rtol: float = 1e-6,
                         atol=atol, dense_output=True)
         tt = np.linspace(0.0, period, 2001)
         yy = sol.sol(tt)
-        v = [eq.lung_volume(yy[2, i], p) + yy[1, i] for i in range(tt.size)]
-        v_t = max(v) - min(v)
+        # The product's V_T: alveolar V_A(EI) - V_A(EE), EI/EE at max/min total volume.
+        v_a = np.array([eq.lung_volume(yy[2, i], p) for i in range(tt.size)])
+        v = v_a + yy[1]
+        v_t = float(v_a[int(np.argmax(v))] - v_a[int(np.argmin(v))])
         y = sol.y[:, -1]
     return (time.perf_counter() - start) / n * 1e3, v_t
 
