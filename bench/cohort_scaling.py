@@ -10,7 +10,8 @@ high C_w, to failure):
 2. **1 worker / 2 workers**: a LocalCluster with that many single-threaded
    worker processes (started and warmed up before the clock starts), the same
    patients through :func:`engine.run_cohort` (batches, Parquet parts);
-   throughput ratio 2 vs 1 (goal >= 1.8x);
+   throughput ratio 2 vs 1 (goal >= 1.8x). Serial, 1 and 2 workers alternate
+   for ``--rounds`` rounds and the best of each counts (see :func:`scaling`);
 3. **scheduling overhead per patient**: (1-worker wall - serial wall) / patients,
    i.e. everything Dask, pickling and Parquet add to a patient on one core;
 4. **1,000 patients to failure on 2 workers** (goal < 3 min), cluster start
@@ -75,30 +76,56 @@ def serial_wall(spec: CohortSpec) -> tuple[float, float]:
     return time.perf_counter() - start, cpu
 
 
-def dask_wall(spec: CohortSpec, workers: int, batch_size: int | None = None) -> dict[str, Any]:
-    """Wall time of ``spec`` on a warmed-up LocalCluster of ``workers`` processes."""
+def dask_run(client: Any, spec: CohortSpec, workers: int, tmp: Path,
+             batch_size: int | None = None) -> dict[str, Any]:
+    """One timed run of ``spec`` on an open (warmed-up) client of ``workers`` processes."""
+    out = tmp / f"run-{time.monotonic_ns()}"
+    stats = run_cohort(spec, out, client=client, batch_size=batch_size)
+    rows = results.read_results(out)
+    shutil.rmtree(out, ignore_errors=True)
+    assert stats.complete and (rows["status"] == "ok").all()
+    busy = float(rows["wall_s"].sum())
+    cpu = float(rows["cpu_s"].sum())
+    return {"wall_s": stats.wall_s, "batch_size": stats.batch_size,
+            "patients_per_s": spec.n_rows / stats.wall_s,
+            "wall_s_per_patient": float(rows["wall_s"].mean()),
+            "cpu_s_per_patient": float(rows["cpu_s"].mean()),
+            # worker time not spent inside a patient: scheduling, transfer, the
+            # tail where one worker is idle
+            "idle_ms_per_patient": (stats.wall_s * workers - busy) / spec.n_rows * 1e3,
+            # CPU the patients actually got per wall second: < workers when the
+            # machine is shared (the other load takes the rest)
+            "cores_obtained": cpu / stats.wall_s,
+            "load_avg_1min": load()}
+
+
+def scaling(spec: CohortSpec, rounds: int) -> dict[str, Any]:
+    """Serial, 1 worker and 2 workers, alternated ``rounds`` times; the best of each.
+
+    Alternating (serial, 1, 2, serial, 1, 2, ...) with both clusters kept up and
+    keeping each configuration's fastest round means a burst of other load on the
+    shared machine does not decide the comparison.
+    """
     tmp = Path(tempfile.mkdtemp(prefix="cohort-bench-"))
+    runs: dict[str, list[dict[str, Any]]] = {"serial": [], "1": [], "2": []}
     try:
-        with open_client(None, workers) as client:
-            warm = dataclasses.replace(spec, patients=workers, name="warm")
-            run_cohort(warm, tmp / "warm", client=client, batch_size=1)
-            stats = run_cohort(spec, tmp / "run", client=client, batch_size=batch_size)
-            rows = results.read_results(tmp / "run")
-        assert stats.complete and (rows["status"] == "ok").all()
-        busy = float(rows["wall_s"].sum())
-        cpu = float(rows["cpu_s"].sum())
-        return {"wall_s": stats.wall_s, "batch_size": stats.batch_size,
-                "patients_per_s": spec.n_rows / stats.wall_s,
-                "wall_s_per_patient": float(rows["wall_s"].mean()),
-                "cpu_s_per_patient": float(rows["cpu_s"].mean()),
-                # worker time not spent inside a patient: scheduling, transfer, Parquet
-                # writes the worker waits for, the tail where one worker is idle
-                "idle_ms_per_patient": (stats.wall_s * workers - busy) / spec.n_rows * 1e3,
-                # CPU the patients actually got per wall second: < workers when the
-                # machine is shared (the other load takes the rest)
-                "cores_obtained": cpu / stats.wall_s}
+        with open_client(None, 1) as c1, open_client(None, 2) as c2:
+            for client, workers in ((c1, 1), (c2, 2)):
+                warm = dataclasses.replace(spec, patients=workers, name=f"warm{workers}")
+                run_cohort(warm, tmp / f"warm{workers}", client=client, batch_size=1)
+            for i in range(rounds):
+                wall, cpu = serial_wall(spec)
+                runs["serial"].append({"wall_s": wall, "cpu_s_per_patient": cpu / spec.n_rows,
+                                       "load_avg_1min": load()})
+                runs["1"].append(dask_run(c1, spec, 1, tmp, batch_size=4))
+                runs["2"].append(dask_run(c2, spec, 2, tmp, batch_size=4))
+                print(f"  round {i + 1}: serial {wall:.2f} s, 1 worker "
+                      f"{runs['1'][-1]['wall_s']:.2f} s, 2 workers {runs['2'][-1]['wall_s']:.2f} s"
+                      f"  [load {load():.2f}]")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    best = {k: min(v, key=lambda r: r["wall_s"]) for k, v in runs.items()}
+    return {"best": best, "rounds": runs}
 
 
 def cold_1000(spec: CohortSpec, workers: int) -> dict[str, Any]:
@@ -122,31 +149,29 @@ def cold_1000(spec: CohortSpec, workers: int) -> dict[str, Any]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--patients", type=int, default=1000, help="big run size (default 1000)")
-    ap.add_argument("--scaling-patients", type=int, default=64,
-                    help="patients for the 1-vs-2 worker comparison (default 64)")
+    ap.add_argument("--scaling-patients", type=int, default=48,
+                    help="patients for the 1-vs-2 worker comparison (default 48)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="alternating rounds of serial / 1 / 2 workers (default 3)")
     args = ap.parse_args()
     signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started with SIGINT ignored
     cores = os.cpu_count() or 1
     print(f"cores: {cores}; load average (1 min) at start: {load():.2f}")
     small = high_cw_spec(args.scaling_patients, seed=2)
 
-    l0 = load()
-    serial_s, serial_cpu = serial_wall(small)
+    res = scaling(small, args.rounds)
+    serial = res["best"]["serial"]
+    one, two = res["best"]["1"], res["best"]["2"]
+    serial_s = serial["wall_s"]
     print(f"serial, no Dask: {small.n_rows} patients in {serial_s:.2f} s "
-          f"({serial_s / small.n_rows * 1e3:.1f} ms/patient)  [load {l0:.2f} -> {load():.2f}]")
-    l0 = load()
-    one = dask_wall(small, 1, batch_size=4)
-    print(f"1 worker: {one['wall_s']:.2f} s, {one['patients_per_s']:.2f} patients/s "
-          f"(batch {one['batch_size']})  [load {l0:.2f} -> {load():.2f}]")
-    l0 = load()
-    two = dask_wall(small, 2, batch_size=4)
-    print(f"2 workers: {two['wall_s']:.2f} s, {two['patients_per_s']:.2f} patients/s "
-          f"(batch {two['batch_size']})  [load {l0:.2f} -> {load():.2f}]")
+          f"({serial_s / small.n_rows * 1e3:.1f} ms/patient; best of {args.rounds})")
+    for name, r in (("1 worker", one), ("2 workers", two)):
+        print(f"{name}: {r['wall_s']:.2f} s, {r['patients_per_s']:.2f} patients/s (batch "
+              f"{r['batch_size']}, CPU obtained {r['cores_obtained']:.2f} cores, best of "
+              f"{args.rounds})  [load {r['load_avg_1min']:.2f}]")
     ratio = two["patients_per_s"] / one["patients_per_s"]
     overhead_ms = (one["wall_s"] - serial_s) / small.n_rows * 1e3
-    print(f"throughput 2 vs 1 workers: x{ratio:.2f} (goal >= 1.8); CPU obtained by the "
-          f"patients: {one['cores_obtained']:.2f} cores with 1 worker, "
-          f"{two['cores_obtained']:.2f} with 2")
+    print(f"throughput 2 vs 1 workers: x{ratio:.2f} (goal >= 1.8)")
     print(f"scheduling overhead per patient (1-worker Dask - serial): {overhead_ms:.1f} ms "
           f"= {overhead_ms / (serial_s / small.n_rows * 1e3):.1%} of a patient; worker idle "
           f"time per patient (wall x workers - time in patients): 1 worker "
@@ -175,8 +200,9 @@ def main() -> int:
     result = {
         "cores": cores, "load_avg_1min_end": load(),
         "serial_ms_per_patient": serial_s / small.n_rows * 1e3,
-        "serial_cpu_ms_per_patient": serial_cpu / small.n_rows * 1e3,
+        "serial_cpu_ms_per_patient": serial["cpu_s_per_patient"] * 1e3,
         "one_worker": one, "two_workers": two, "speedup_2_vs_1": ratio,
+        "rounds": res["rounds"],
         "overhead_ms_per_patient": overhead_ms, "thousand": cold,
         "paper_1e6_on_100_workers_min": paper_s / 60.0,
         "paper_1e6_on_100_workers_cpu_only_min": ideal_s / 60.0,
