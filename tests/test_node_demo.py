@@ -11,7 +11,8 @@ from conftest import VENV_PY, ProcessGroup
 def test_demo_runs_two_processes_and_records(ros_env: dict[str, str], tmp_path: Path) -> None:
     with ProcessGroup(env=ros_env) as pg:
         proc = pg.start([str(VENV_PY), "-m", "preterm_lung_sim.tools.demo",
-                         "--max-sim-hours", "0.02", "--bags", str(tmp_path), "--no-plots"],
+                         "--max-sim-hours", "0.02", "--bags", str(tmp_path), "--no-plots",
+                         "--no-trial"],
                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0, out

@@ -19,6 +19,10 @@ result, when CPAP was applied, wall time, achieved real-time factor, the
 recording) and writes PNG plots of the recording next to it.
 
     python -m preterm_lung_sim.tools.demo [--trigger 0.95] [--rtf 0] [--max-sim-hours 3]
+
+Then (unless ``--no-trial``) a controller trial: the closed-loop reference
+``pi_controller`` against ``none``, ``fixed`` and ``threshold`` on the
+``smoke`` suite, and where its report (HTML, Markdown, scorecard) is.
 """
 
 from __future__ import annotations
@@ -245,6 +249,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="stop after this much simulated time if no failure (default 3)")
     ap.add_argument("--bags", default=None, help="recording directory (default <repo>/bags)")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    ap.add_argument("--no-trial", action="store_true",
+                    help="skip the controller trial of the reference controllers (smoke suite)")
     ap.add_argument("--no-lockstep", action="store_true",
                     help="patient breath_sync off: the controller's wall-clock latency then "
                          "delays CPAP by latency x real-time factor")
@@ -355,7 +361,28 @@ def main(argv: list[str] | None = None) -> int:
     print(f"logs            {bags / f'demo-{stamp}-patient.log'}, "
           f"{bags / f'demo-{stamp}-controller.log'}")
     finished = failed is not None or outcome.startswith("no failure within")
-    return 0 if finished and patient_rc == 0 and ctrl_rc == 0 else 1
+    ok = finished and patient_rc == 0 and ctrl_rc == 0
+    if ok and not args.no_trial and not interrupted:
+        ok = run_trial_demo(bags / f"trial-{stamp}")
+    return 0 if ok else 1
+
+
+def run_trial_demo(out_dir: Path) -> bool:
+    """Part 2: ``preterm-lung trial`` of the reference controllers on the smoke suite."""
+    from preterm_lung_sim.trial import demo_trial
+
+    print("\n=== controller trial: pi_controller vs none / fixed / threshold, smoke suite ===")
+    print("demo: preterm-lung trial --ros-run preterm_lung_sim pi_controller --suite smoke "
+          f"--out {out_dir}")
+    try:
+        report = demo_trial(out_dir)
+    except KeyboardInterrupt:
+        print("demo: trial interrupted")
+        return False
+    print(f"report          {report}")
+    print(f"                {report.with_name('report.md')}")
+    print(f"                {report.with_name('scorecard.json')}")
+    return True
 
 
 if __name__ == "__main__":
