@@ -337,3 +337,29 @@ def test_killed_worker_loses_no_rows(client: Any, tmp_path: Path) -> None:
         assert patient.failure_time_s == row["ttf_s"]
     else:
         assert patient.failure_time_s is None
+
+
+def test_existing_scheduler_and_worker_processes(client: Any, tmp_path: Path) -> None:
+    """`dask scheduler` + `dask worker` on 127.0.0.1, used via --scheduler: same table."""
+    spec = write_cohort(tmp_path / "c.yaml", 4, {"s3": {"scenario": "s3"}}, HIGH_CW,
+                        max_hours=0.5, seed=21)
+    local = tmp_path / "local"
+    run_cohort(spec, local, client=client)
+    sched_file = tmp_path / "scheduler.json"
+    dask = str(Path(sys.executable).with_name("dask"))
+    with ProcessGroup(env=dict(os.environ)) as pg:
+        pg.start([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                  "--dashboard-address", "127.0.0.1:0", "--scheduler-file", str(sched_file)],
+                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        _wait_for(sched_file.exists, 60, "the scheduler file")
+        _wait_for(lambda: "address" in sched_file.read_text(), 10, "the scheduler address")
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        pg.start([dask, "worker", address, "--nworkers", "1", "--nthreads", "1",
+                  "--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0"],
+                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        remote = tmp_path / "remote"
+        stats = run_cohort(spec, remote, scheduler=address)
+        assert stats.complete and stats.workers == 1
+    pd.testing.assert_frame_equal(comparable(results.read_results(remote)),
+                                  comparable(results.read_results(local)))
