@@ -99,3 +99,15 @@ def test_loco_cv_predicts_each_left_out_condition(monkeypatch: pytest.MonkeyPatc
     assert s14["fitted"]["gain"] == pytest.approx(0.05, rel=0.01)
     assert s14["ratios"]["s14:constant"] == pytest.approx(2.0, rel=0.01)
     assert score.rms_log_error > math.log(1.15)
+
+
+def test_two_parameter_cv_on_the_interpolated_grid(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A law exact in (gain, d_f_rate): every fold predicts its condition exactly."""
+    monkeypatch.setattr(cal, "run_cells", fake_run_cells({"s13": -1.0, "s14": -2.0}))
+    cells = cal.parse_cells(["s3", "s11", "s13", "s14"])
+    folds, score = cal.loco_cv({"volume_loss": {}}, cells, ("gain", "d_f_rate"),
+                               start={"gain": 0.05, "d_f_rate": 1.0})
+    assert score.within == 4
+    for fold in folds:
+        (ratio,) = fold["ratios"].values()
+        assert ratio == pytest.approx(1.0, rel=1e-3), fold

@@ -223,7 +223,8 @@ def table5_cell(name: str, variant: str, max_hours: float = TABLE5_MAX_HOURS,
     """TTF of one Table 5 cell beside the paper's value."""
     start = time.perf_counter()
     patient = run_to_failure(name, variant, overrides, max_hours=max_hours)
-    ttf = patient.failure_time_s / 3600.0 if patient.failed else None
+    ttf_s = patient.failure_time_s
+    ttf = None if ttf_s is None else ttf_s / 3600.0
     paper = TABLE5[name].paper_ttf_hours[VARIANTS.index(variant)]
     return {"scenario": name, "variant": variant, "ttf_hours": ttf, "paper_hours": paper,
             "ratio": None if ttf is None else ttf / paper, "breaths": patient.breath_index,
@@ -306,6 +307,9 @@ def table5_summary(cells: list[dict[str, Any]], tolerance: float = 0.15,
         lines.append("Outside: " + ", ".join(
             f"{c['scenario']} {c['variant']} (x{c['ratio']:.2f})" if c["ratio"] else
             f"{c['scenario']} {c['variant']} (no failure)" for c in off) + ".")
+        cpap = [c for c in off if TABLE5[c["scenario"]].cpap_trigger_f_rec > 0.0]
+        lines.append(f"{len(cpap)} of the {len(off)} cells outside are CPAP rows; "
+                     "docs/model.md, 'Volume-loss rule', discusses the departures.")
     return "\n".join(lines)
 
 

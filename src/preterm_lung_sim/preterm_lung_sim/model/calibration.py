@@ -184,7 +184,8 @@ def time_to_failure_hours(scenario: str, variant: str = "constant",
                           max_hours: float = 60.0) -> float | None:
     """TTF of one Table 5 cell (None if no failure within ``max_hours``)."""
     patient = run_to_failure(scenario, variant, overrides, max_hours)
-    return patient.failure_time_s / 3600.0 if patient.failed else None
+    ttf_s = patient.failure_time_s
+    return None if ttf_s is None else ttf_s / 3600.0
 
 
 def _run_cell(args: tuple[Cell, dict[str, Any], float]) -> float | None:
@@ -407,12 +408,13 @@ def loco_cv(candidate: dict[str, Any], cells: Sequence[Cell], free: Sequence[str
             progress: Callable[[str], None] | None = None) -> tuple[list[dict[str, Any]], Score]:
     """Leave-one-condition-out: refit without each simulation, predict its cells.
 
-    With one free parameter every cell is first simulated at three values
-    around ``start`` (x exp(-0.15), x1, x exp(0.15)); each fold's fit (zero
-    mean log error over its training cells, as :func:`fit`) is solved on the
-    cells' quadratic interpolants of log error in log parameter, and the
-    left-out cells are then simulated at the fold's value. A fold whose root
-    leaves the interpolated range is refitted by simulation.
+    Every cell is first simulated on a grid around ``start`` (3 values per
+    free parameter, x exp(-0.15), x1, x exp(0.15)); each fold's fit (as
+    :func:`fit`: zero mean log error for one parameter, least squares for
+    two) is solved on the cells' quadratic interpolants of log error in log
+    parameters, and the left-out cells are then simulated at the fold's
+    values. A fold whose optimum leaves the interpolated range is refitted
+    by simulation.
     """
     conditions = list(dict.fromkeys(c[0] for c in cells))
     folds: list[dict[str, Any]] = []
@@ -424,7 +426,7 @@ def loco_cv(candidate: dict[str, Any], cells: Sequence[Cell], free: Sequence[str
         if len(train) < len(free):
             raise ParameterError(f"cross-validation: leaving out {cond} leaves {len(train)} "
                                  f"cells for {len(free)} parameters")
-        values = fold_fit(train) if fold_fit is not None else None
+        values = fold_fit(train)
         fitted = (Fit(values, train, {}, 0) if values is not None
                   else fit(candidate, train, free, start, cap, pool))
         ttf = run_cells(test, merge(candidate, free_overrides(fitted.values)), cap, pool)
@@ -442,38 +444,69 @@ CV_LOG_STEP = 0.15
 def _interpolated_fold_fit(
     candidate: dict[str, Any], cells: Sequence[Cell], free: Sequence[str],
     start: dict[str, float] | None, cap: float, pool: Executor | None,
-) -> Callable[[Sequence[Cell]], dict[str, float] | None] | None:
-    """Fold fitter for one free parameter (see :func:`loco_cv`); None for two."""
-    if len(free) != 1:
-        return None
-    from scipy.optimize import brentq
+) -> Callable[[Sequence[Cell]], dict[str, float] | None]:
+    """Fold fitter on interpolated cells (see :func:`loco_cv`).
 
-    name = free[0]
-    centre = (start or {}).get(name) or fit(candidate, cells, free, None, cap, pool).values[name]
-    nodes = [math.log(centre) + d for d in (-CV_LOG_STEP, 0.0, CV_LOG_STEP)]
-    errors = {}
-    for u in nodes:
-        ttf = run_cells(cells, merge(candidate, free_overrides({name: math.exp(u)})), cap, pool)
-        errors[u] = {c: log_error(ttf[c], c, cap) for c in cells}
+    Every cell is simulated on a 3-point (one parameter) or 3 x 3 (two) grid
+    in log parameter, +-CV_LOG_STEP around ``start``; a fold's fit minimises
+    the squared interpolated log errors of its training cells (one parameter:
+    the zero of their mean, as :func:`fit`). None if the optimum leaves the
+    grid's range (then the caller refits by simulation).
+    """
+    import itertools
 
-    def interpolated(c: Cell, u: float) -> float:  # Lagrange through the three nodes
-        total = 0.0
-        for i, ui in enumerate(nodes):
+    import numpy as np
+    from scipy.optimize import brentq, minimize
+
+    centre = dict(start or {})
+    missing = [n for n in free if n not in centre]
+    if missing:
+        centre.update(fit(candidate, cells, free, centre, cap, pool).values)
+    axes = [[math.log(centre[n]) + d for d in (-CV_LOG_STEP, 0.0, CV_LOG_STEP)] for n in free]
+    errors: dict[tuple[float, ...], dict[Cell, float]] = {}
+    for node in itertools.product(*axes):
+        values = {n: math.exp(u) for n, u in zip(free, node, strict=True)}
+        ttf = run_cells(cells, merge(candidate, free_overrides(values)), cap, pool)
+        errors[node] = {c: log_error(ttf[c], c, cap) for c in cells}
+
+    def weights(axis: list[float], u: float) -> list[float]:  # Lagrange basis, 3 nodes
+        out = []
+        for i, ui in enumerate(axis):
             w = 1.0
-            for j, uj in enumerate(nodes):
+            for j, uj in enumerate(axis):
                 if j != i:
                     w *= (u - uj) / (ui - uj)
-            total += w * errors[ui][c]
+            out.append(w)
+        return out
+
+    def interpolated(train: Sequence[Cell], point: Sequence[float]) -> np.ndarray:
+        basis = [weights(axis, u) for axis, u in zip(axes, point, strict=True)]
+        total = np.zeros(len(train))
+        for idx in itertools.product(*(range(3) for _ in axes)):
+            w = math.prod(basis[k][i] for k, i in enumerate(idx))
+            node = tuple(axes[k][i] for k, i in enumerate(idx))
+            total += w * np.array([errors[node][c] for c in train])
         return total
 
-    def fold(train: Sequence[Cell]) -> dict[str, float] | None:
-        def mean(u: float) -> float:
-            return sum(interpolated(c, u) for c in train) / len(train)
+    lo = [axis[0] - CV_LOG_STEP for axis in axes]
+    hi = [axis[-1] + CV_LOG_STEP for axis in axes]
 
-        lo, hi = nodes[0] - CV_LOG_STEP, nodes[-1] + CV_LOG_STEP
-        if mean(lo) * mean(hi) > 0.0:
-            return None
-        return {name: float(math.exp(brentq(mean, lo, hi, xtol=1e-6)))}
+    def fold(train: Sequence[Cell]) -> dict[str, float] | None:
+        if len(free) == 1:
+            def mean(u: float) -> float:
+                return float(interpolated(train, [u]).mean())
+
+            if mean(lo[0]) * mean(hi[0]) > 0.0:
+                return None
+            point = [brentq(mean, lo[0], hi[0], xtol=1e-6)]
+        else:
+            res = minimize(lambda x: float(np.sum(interpolated(train, x) ** 2)),
+                           [axis[1] for axis in axes], method="L-BFGS-B",
+                           bounds=list(zip(lo, hi, strict=True)))
+            point = list(res.x)
+            if any(min(x - a, b - x) < 1e-4 for x, a, b in zip(point, lo, hi, strict=True)):
+                return None  # at the edge of the interpolated range
+        return {n: float(math.exp(u)) for n, u in zip(free, point, strict=True)}
 
     return fold
 

@@ -11,10 +11,14 @@ example (2.0) and the open fraction ``F = F_rec|EI``::
     m       = (lambda' - 1)/(lambda - 1)      (Brown proportion, m >= 1)
 
 Brown's example (r = 2, F = 2/3) gives m = 1.37 (the paper's "25% -> 35%").
-How m acts on c_F and d_F is a modelling choice (docs/model.md, "Volume-loss
-rule"): ``brown_ratio`` multiplies both by m, ``brown_pip`` shifts c_F right by
-(m - 1)*PIP and scales d_F by m, ``brown_cf`` multiplies c_F only (d_F fixed).
-``gain`` scales (m - 1).
+What the paper leaves open is a named option each (``volume_loss.*``,
+docs/model.md "Volume-loss rule"): how m acts (``rule``: ``brown_ratio``
+multiplies c_F and d_F by 1 + gain (m - 1), ``brown_pip`` shifts c_F by
+gain (m - 1) PIP, ``brown_cf`` moves c_F only), where F is read (``drive``:
+EI, EE, mid-tidal), what F is (``open_fraction``: F_rec or F_rec/gamma), how
+gamma follows (``gamma_update``), d_F's relative rate (``d_f_rate``) and the
+step size (``gain``). Default: brown_ratio, EI, F_rec, follows_closed,
+d_f_rate 1, one fitted gain.
 """
 
 from __future__ import annotations
@@ -77,7 +81,6 @@ CLOSURE_ALL_CLOSED = 1
 CLOSURE_FOLLOWS_CLOSED = 2
 GAMMA_UPDATES = {"newly_closed": CLOSURE_NEWLY_CLOSED, "follows_closed": CLOSURE_FOLLOWS_CLOSED,
                  "all_closed": CLOSURE_ALL_CLOSED}
-CLOSURE_BASES = GAMMA_UPDATES  # former name
 
 
 @njit(cache=True)
