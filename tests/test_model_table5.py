@@ -118,3 +118,14 @@ def test_laryngeal_braking_extends_ttf_about_tenfold() -> None:
     assert 7.0 < low < 14.0
     high = ttf_hours("s7") / ttf_hours("s3")  # paper: 18.5 / 0.30 = 62
     assert 40.0 < high < 90.0
+
+
+def test_declared_two_parameter_fit_is_in_force_on_its_fit_cells() -> None:
+    """calibration.TWO_PARAMETER_VALUES reproduce s3 and s13 (its fit cells) within 1%."""
+    from preterm_lung_sim.model.calibration import TWO_PARAMETER_FIT_CELLS, two_parameter_overrides
+
+    for name in TWO_PARAMETER_FIT_CELLS:
+        patient = run_to_failure(name, "constant", two_parameter_overrides(),
+                                 max_hours=2.0 * paper(name))
+        assert patient.failure_time_s is not None
+        assert patient.failure_time_s / 3600.0 == pytest.approx(paper(name), rel=0.01), name
