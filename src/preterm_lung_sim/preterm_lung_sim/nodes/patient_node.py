@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -103,6 +104,7 @@ class PatientNode(Node):
         # taken in one executor pass, are handled command first
         self.create_subscription(UInt32, "breath_ack", self._on_ack, _qos.ACK_QOS)
         self._ack_topic = self.resolve_topic_name("breath_ack")
+        self._ack_cache = (0, 0.0)
         self.create_service(Trigger, "reset", self._on_reset)
         self.create_service(SetBool, "pause", self._on_pause)
 
@@ -184,7 +186,13 @@ class PatientNode(Node):
             logger.error(message)
 
     def ack_peers(self) -> int:
-        return self.count_publishers(self._ack_topic)
+        """Publishers of breath_ack; a positive count is reused for 0.5 s (a graph query
+        per breath is a measurable part of a lockstep round trip), a zero never."""
+        now = time.monotonic()
+        if self._ack_cache[0] > 0 and now - self._ack_cache[1] < 0.5:
+            return self._ack_cache[0]
+        self._ack_cache = (self.count_publishers(self._ack_topic), now)
+        return self._ack_cache[0]
 
     # ------------------------------------------------------------------ threads
     def spin_thread(self, executor: SingleThreadedExecutor) -> threading.Thread:
