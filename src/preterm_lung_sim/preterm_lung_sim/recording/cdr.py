@@ -256,7 +256,9 @@ def fill_stamp(rows: np.ndarray, key: str, field: str, ns: np.ndarray) -> None:
 
 def cdr_bytes(rows: np.ndarray, key: str, msgtype: str, i: int = 0) -> bytes:
     """The CDR bytes (encapsulation + body) of record ``key`` in row ``i``."""
-    start = int(rows.dtype.fields[f"{key}:op"][1])
+    fields = rows.dtype.fields
+    assert fields is not None, "rows must be a structured array"
+    start = int(fields[f"{key}:op"][1])
     raw = rows[i : i + 1].tobytes()
     return raw[start + MESSAGE_PREFIX_SIZE : start + BODY_OFFSET + layout(msgtype).size]
 
