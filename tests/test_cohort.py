@@ -215,3 +215,21 @@ def test_export_patient_yaml_rebuilds_the_row_parameters(tmp_path: Path) -> None
     expected = spec.arms[1].params(dict(zip(spec.parameter_names, map(float, values),
                                             strict=True)))
     assert scenario_from_file(path) == expected
+
+
+def test_paired_comparison_respects_censoring() -> None:
+    from preterm_lung_sim.cohort.summary import paired_comparison
+
+    def frame(obs: list[float], failed: list[bool]) -> pd.DataFrame:
+        return pd.DataFrame({"sample_index": range(len(obs)), "status": "ok",
+                             "observed_s": obs, "failed": failed})
+
+    # infant 0: 10 -> 20 both failed (longer, ratio 2); 1: 10 -> censored 50 (longer);
+    # 2: censored 50 in both (undecided); 3: 30 -> 15 (shorter, ratio 0.5);
+    # 4: censored 50 -> failed 40 (shorter); 5: not ok in the other arm (no pair).
+    ref = frame([10, 10, 50, 30, 50, 10], [True, True, False, True, False, True])
+    other = frame([20, 50, 50, 15, 40, 10], [True, False, False, True, True, True])
+    other.loc[5, "status"] = "invalid"
+    c = paired_comparison(ref, other)
+    assert (c["pairs"], c["longer"], c["shorter"], c["undecided"]) == (5, 2, 2, 1)
+    assert c["both_failed"] == 2 and c["ttf_ratio_median"] == 1.25

@@ -64,7 +64,7 @@ def write_cohort(path: Path, patients: int, arms: dict[str, Any], distributions:
     body = {"cohort": {"patients": patients, "seed": seed, "sampler": sampler,
                        "max_hours": max_hours, "batch_size": batch_size},
             "arms": arms, "distributions": distributions}
-    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": body}}))
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": body}}, sort_keys=False))
     return load_cohort(path)
 
 
@@ -116,6 +116,9 @@ def test_small_cohort_end_to_end(client: Any, two_arm: tuple[CohortSpec, Path, R
         assert (out / name).stat().st_size > 0, name
     saved = json.loads((out / "summary.json").read_text())
     assert saved["complete"] and set(saved["arms"]) == {"no_cpap", "cpap"}
+    pair = saved["paired"]["cpap vs no_cpap"]
+    assert pair["pairs"] == 5 and pair["longer"] + pair["shorter"] + pair["undecided"] == 5
+    assert "The same infants across arms" in (out / "report.md").read_text()
     for name, arm in summary["arms"].items():
         part = rows[rows["arm"] == name]
         assert arm["failed"] == int(part["failed"].sum())

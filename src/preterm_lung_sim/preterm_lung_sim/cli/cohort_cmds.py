@@ -74,6 +74,11 @@ def _print_summary(summary: dict[str, Any], out: Path) -> None:
         not_ok = sum(arm["not_ok"].values())
         print(f"{name}: {arm['ok']} ok ({arm['failed']} failed, {arm['censored']} censored), "
               f"{not_ok} not ok; TTF h median {h('q50')} [q05 {h('q05')}, q95 {h('q95')}]")
+    for name, c in summary.get("paired", {}).items():
+        ratio = "" if c["ttf_ratio_median"] is None else (
+            f", median TTF ratio {c['ttf_ratio_median']:.3g} ({c['both_failed']} failed in both)")
+        print(f"{name}: {c['longer']} of {c['pairs']} infants last longer, {c['shorter']} "
+              f"shorter, {c['undecided']} undecided (censored){ratio}")
     for name, entry in summary.get("sobol", {}).items():
         if "parameters" in entry:
             ranked = sorted(entry["parameters"].items(), key=lambda kv: -kv[1]["ST"])

@@ -181,6 +181,20 @@ def report_markdown(spec: CohortSpec, summary: dict[str, Any], rows: pd.DataFram
               f"![TTF histogram]({figures['histogram']})", ""]
     if "scatter" in figures:
         lines += [f"![TTF against parameters]({figures['scatter']})", ""]
+    if "paired" in summary:
+        lines += ["## The same infants across arms", "",
+                  "Each sampled infant runs in every arm; against the first arm, per infant "
+                  "(with censoring, an order is known only when the earlier time is a "
+                  "failure):", "",
+                  "| comparison | pairs | lasts longer | shorter | undecided | TTF ratio "
+                  "median [q05, q95] (both failed) |", "|---|---|---|---|---|---|"]
+        for name, c in summary["paired"].items():
+            ratio = ("-" if c["ttf_ratio_median"] is None else
+                     f"{c['ttf_ratio_median']:.3g} [{c['ttf_ratio_q05']:.3g}, "
+                     f"{c['ttf_ratio_q95']:.3g}] (n = {c['both_failed']})")
+            lines.append(f"| {name} | {c['pairs']} | {c['longer']} | {c['shorter']} | "
+                         f"{c['undecided']} | {ratio} |")
+        lines.append("")
     if "sobol" in summary:
         lines += ["## Sobol indices of TTF", "",
                   "Saltelli design (SALib, first and total order, 95% bootstrap intervals); "

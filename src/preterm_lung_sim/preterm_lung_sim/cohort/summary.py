@@ -16,6 +16,10 @@
   reported beside them. Rows that are not ``ok`` have no TTF: the indices are
   then not computed (the design needs every point).
 
+* **Paired comparison** (cohorts with several arms): every sampled infant
+  runs in every arm, so each arm is compared infant by infant with the first
+  (:func:`paired_comparison`).
+
 Rows with status other than ``ok`` (inadmissible parameters, solver errors)
 are counted and excluded from survival and quantiles.
 """
@@ -137,6 +141,37 @@ def sobol_indices(spec: CohortSpec, rows: pd.DataFrame) -> dict[str, Any]:
     return out
 
 
+def paired_comparison(ref: pd.DataFrame, other: pd.DataFrame) -> dict[str, Any]:
+    """The same infants (sample index) in two arms: who lasts longer, and by how much.
+
+    With censoring an order is known only when the earlier time is a failure:
+    ``longer`` counts infants whose ``other`` time is known to exceed ``ref``'s,
+    ``shorter`` the converse, ``undecided`` the rest (both censored, or censored
+    before the other arm's failure). ``ttf_ratio`` is other/ref over the
+    infants that failed in both arms.
+    """
+    a = ref[ref["status"] == "ok"].set_index("sample_index")
+    b = other[other["status"] == "ok"].set_index("sample_index")
+    common = a.index.intersection(b.index)
+    a, b = a.loc[common], b.loc[common]
+    ta, tb = a["observed_s"].to_numpy(float), b["observed_s"].to_numpy(float)
+    fa, fb = a["failed"].to_numpy(bool), b["failed"].to_numpy(bool)
+    longer = (fa & (tb > ta)) | (fa & ~fb & (tb >= ta))
+    shorter = (fb & (ta > tb)) | (fb & ~fa & (ta >= tb))
+    both = fa & fb
+    ratio = tb[both] / ta[both]
+    return {
+        "pairs": len(common),
+        "longer": int(longer.sum()),
+        "shorter": int(shorter.sum()),
+        "undecided": int(len(common) - longer.sum() - shorter.sum()),
+        "both_failed": int(both.sum()),
+        "ttf_ratio_median": float(np.median(ratio)) if len(ratio) else None,
+        "ttf_ratio_q05": float(np.quantile(ratio, 0.05)) if len(ratio) else None,
+        "ttf_ratio_q95": float(np.quantile(ratio, 0.95)) if len(ratio) else None,
+    }
+
+
 def summarise(spec: CohortSpec, rows: pd.DataFrame) -> dict[str, Any]:
     """The ``summary.json`` object of a cohort."""
     arms = {}
@@ -156,6 +191,12 @@ def summarise(spec: CohortSpec, rows: pd.DataFrame) -> dict[str, Any]:
         "parameters": {n: d.describe() for n, d in spec.distributions.items()},
         "arms": arms,
     }
+    if len(spec.arms) > 1:
+        ref = spec.arms[0].name
+        summary["paired"] = {
+            f"{arm.name} vs {ref}": paired_comparison(rows[rows["arm"] == ref],
+                                                      rows[rows["arm"] == arm.name])
+            for arm in spec.arms[1:]}
     if spec.sampler == "saltelli":
         summary["sobol"] = sobol_indices(spec, rows)
     return summary
