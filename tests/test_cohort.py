@@ -233,3 +233,15 @@ def test_paired_comparison_respects_censoring() -> None:
     c = paired_comparison(ref, other)
     assert (c["pairs"], c["longer"], c["shorter"], c["undecided"]) == (5, 2, 2, 1)
     assert c["both_failed"] == 2 and c["ttf_ratio_median"] == 1.25
+
+
+def test_fingerprint_follows_the_arms_model_parameters() -> None:
+    import dataclasses
+
+    spec = spec_from_mapping(mapping())
+    same = spec_from_mapping(mapping(batch_size=7))  # batch size does not change rows
+    assert spec.fingerprint() == same.fingerprint()
+    arm = spec.arms[0]
+    moved = dataclasses.replace(arm, base=arm.base.replace(lung={"d_f_cmh2o": 0.77}))
+    changed = dataclasses.replace(spec, arms=(moved,))  # e.g. a new model default
+    assert changed.fingerprint() != spec.fingerprint()

@@ -60,7 +60,8 @@ def prepare_output(out: Path, spec: CohortSpec) -> None:
             raise ParameterError(
                 f"--out {out} holds a different cohort (fingerprint "
                 f"{previous.get('fingerprint')} != {spec.fingerprint()}: file, seed, "
-                "sampler, patients, arms or distributions changed); use another --out")
+                "sampler, patients, arms, distributions or an arm's model parameters "
+                "changed); use another --out")
         return
     if out.exists() and any(out.iterdir()):
         raise ParameterError(f"--out {out} exists, is not empty and holds no cohort.json; "

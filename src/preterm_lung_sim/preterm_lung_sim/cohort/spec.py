@@ -266,8 +266,14 @@ class CohortSpec:
         }
 
     def fingerprint(self) -> str:
-        """Hash of everything that determines the rows (not batch size or source path)."""
-        text = json.dumps(self.as_dict(), sort_keys=True, allow_nan=False)
+        """Hash of everything that determines the rows (not batch size or source path).
+
+        Includes every arm's full base parameters, so a rerun after the model's
+        defaults or a preset changed does not mix old and new rows in one table.
+        """
+        body = {**self.as_dict(),
+                "bases": [to_flat_dict(a.base) for a in self.arms]}
+        text = json.dumps(body, sort_keys=True, allow_nan=False, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
