@@ -57,7 +57,7 @@ def create_node(factory: Callable[[], N], tag: str,
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"[{tag}] invalid parameter: {text}", file=sys.stderr, flush=True)
     except extra as exc:
-        print(f"[{tag}] {exc}", file=sys.stderr, flush=True)
+        print(f"[{tag}] invalid parameter: {exc}", file=sys.stderr, flush=True)
     return None
 
 

@@ -22,14 +22,10 @@ loop is closed at the breath boundary whatever the wall-clock latency.  A
 
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, UInt32
@@ -39,7 +35,7 @@ from preterm_lung_sim.interface import contract
 from preterm_lung_sim.model.params import ParameterError
 
 from . import _qos
-from ._startup import create_node, init_rclpy
+from .lockstep import run_controller
 
 SPECS = {spec.name: spec for spec in contract.CONTROLLER_PARAMETERS}
 
@@ -106,29 +102,8 @@ class CpapController(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point ``cpap_controller_node``."""
-    if not init_rclpy(args, "cpap_controller"):
-        return 2
-    node: CpapController | None = None
-    stop = threading.Event()
-    try:
-        node = create_node(CpapController, "cpap_controller")
-        if node is None:
-            return 2
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop.is_set() and rclpy.ok():
-            try:
-                executor.spin_once(timeout_sec=0.1)
-            except ExternalShutdownException:
-                break
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Entry point ``cpap_controller_node``: init, spin, clean shutdown (exit 2 = bad input)."""
+    return run_controller(CpapController, args, "cpap_controller", ())
 
 
 if __name__ == "__main__":

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import os
 import signal
-import sys
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -46,7 +45,7 @@ from std_msgs.msg import Float64, UInt32
 from preterm_lung_msgs.msg import BreathMetrics
 
 from . import _qos
-from ._startup import init_rclpy
+from ._startup import create_node, init_rclpy
 
 
 class LockstepController(Node):
@@ -113,10 +112,8 @@ def run_controller(factory: Callable[[], Node], args: list[str] | None, tag: str
     node: Node | None = None
     stop = threading.Event()
     try:
-        try:
-            node = factory()
-        except user_errors as exc:
-            print(f"[{tag}] invalid parameter: {exc}", file=sys.stderr, flush=True)
+        node = create_node(factory, tag, extra=user_errors)
+        if node is None:
             return 2
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
