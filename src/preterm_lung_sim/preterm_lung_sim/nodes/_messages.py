@@ -6,9 +6,6 @@ the contract (``STATE_FIELDS``, ``FLOAT_STREAMS``); stamps are simulated time.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from typing import Any
-
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -34,33 +31,10 @@ def stamp(t_s: float) -> Time:
 
 
 class SampleEncoder:
-    """Sample rows -> (topic, message, time) with reused message objects (fast path)."""
+    """The message objects the sample hot path reuses (fill, publish, fill again)."""
 
     def __init__(self) -> None:
         self.state, self.float, self.clock = RespiratoryState(), Float64(), Clock()
-        self._streams = [(name, COLUMN[col]) for name, col in c.FLOAT_STREAMS.items()]
-
-    def messages(self, rows: np.ndarray, offset_s: float,
-                 clock: bool) -> Iterator[tuple[str, Any, float]]:
-        """Per row: the Float64 streams, ``state``, and ``clock`` if asked.
-
-        The messages are reused: publish (or serialise) each before the next.
-        """
-        msg, fmsg, cmsg = self.state, self.float, self.clock
-        for row in rows.tolist():
-            t = offset_s + row[0]
-            st = stamp(t)
-            for name, col in self._streams:
-                fmsg.data = row[col]
-                yield name, fmsg, t
-            msg.header.stamp = st
-            msg.breath_index = int(row[1])
-            for field, value in zip(c.STATE_FIELDS, row[2:], strict=True):
-                setattr(msg, field, value)
-            yield "state", msg, t
-            if clock:
-                cmsg.clock = st
-                yield "clock", cmsg, t
 
 
 def breath_message(row: list[float], offset_s: float) -> tuple[BreathMetrics, float]:

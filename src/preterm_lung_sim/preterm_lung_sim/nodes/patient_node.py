@@ -96,6 +96,9 @@ class PatientNode(Node):
             types[t.msg_type], self.clock_topic if t.name == "clock" else t.name,
             _qos.profile(t.qos)) for t in c.TOPICS if t.direction == "out"}
         self._encoder = m.SampleEncoder()
+        self._stream_pubs = [(self._pubs[n], m.COLUMN[col], self._pubs[n].topic_name)
+                             for n, col in c.FLOAT_STREAMS.items()]
+        self._state_clock = [(self._pubs[n], self._pubs[n].topic_name) for n in ("state", "clock")]
         self._seen: dict[tuple[str, int], None] = {}
         for name in c.COMMAND_TOPICS:  # latched and default-QoS publishers alike
             for qos in (_qos.COMMAND_QOS, _qos.COMMAND_VOLATILE_QOS):
@@ -143,15 +146,59 @@ class PatientNode(Node):
 
     def _record(self, topic: str, t_s: float, data: bytes) -> None:
         if self.recorder is not None and not self.recorder.write(topic, t_s, data):
-            self.runner.fault = self.recorder.problem
-            self.get_logger().error(f"{self.recorder.problem}; the patient keeps running")
-            self.recorder.close(self.runner)
-            self.recorder = None
+            self._recording_failed(None)
+
+    def _recording_failed(self, exc: Exception | None) -> None:
+        """Disk full (or any write error): stop recording, keep the patient running."""
+        recorder, self.recorder = self.recorder, None
+        if recorder is None:
+            return
+        if exc is not None:
+            recorder.problem = f"recording to {recorder.path} stopped: {exc}"
+        self.runner.fault = recorder.problem
+        self.get_logger().error(f"{recorder.problem}; the patient keeps running")
+        recorder.close(self.runner)
 
     def samples(self, rows: np.ndarray, offset_s: float, clock: bool) -> None:
-        pubs = self._pubs
-        for name, msg, t in self._encoder.messages(rows, offset_s, clock):
-            self._emit(pubs[name], msg, t)
+        """Streams, state and clock of each sample row (the hot path: inlined)."""
+        enc, streams = self._encoder, self._stream_pubs
+        msg, fmsg, cmsg = enc.state, enc.float, enc.clock
+        (state_pub, state_topic), (clock_pub, clock_topic) = self._state_clock
+        fields = c.STATE_FIELDS
+        write = self.recorder.writer.write_serialized if self.recorder is not None else None
+        try:
+            for row in rows.tolist():
+                t = offset_s + row[0]
+                st = m.stamp(t)
+                ns = round(t * 1e9)
+                msg.header.stamp = st
+                msg.breath_index = int(row[1])
+                for field, value in zip(fields, row[2:], strict=True):
+                    setattr(msg, field, value)
+                if clock:
+                    cmsg.clock = st
+                if write is None:
+                    for pub, col, _ in streams:
+                        fmsg.data = row[col]
+                        pub.publish(fmsg)
+                    state_pub.publish(msg)
+                    if clock:
+                        clock_pub.publish(cmsg)
+                    continue
+                for pub, col, topic in streams:
+                    fmsg.data = row[col]
+                    data = serialize_message(fmsg)
+                    pub.publish(data)
+                    write(topic, ns, data)
+                data = serialize_message(msg)
+                state_pub.publish(data)
+                write(state_topic, ns, data)
+                if clock:
+                    data = serialize_message(cmsg)
+                    clock_pub.publish(data)
+                    write(clock_topic, ns, data)
+        except (RecordingError, OSError) as exc:
+            self._recording_failed(exc)
 
     def breaths(self, rows: np.ndarray, offset_s: float,
                 waveforms: list[np.ndarray] | None) -> None:

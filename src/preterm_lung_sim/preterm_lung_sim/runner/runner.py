@@ -150,6 +150,7 @@ class PatientRunner:
         self.commands_rejected = 0
         self.events_applied = 0
         self._next_event = 0
+        self._event_times = [e.at_s for e in scenario.events] + [math.inf]
         self._acked = -1
         self._sync_pending: int | None = None
         self._sync_deadline = 0.0
@@ -381,18 +382,14 @@ class PatientRunner:
         self._clock_wall = now
         return True
 
-    def _step_limit_s(self, duration_s: float) -> float:
+    def _step_limit_s(self, duration_s: float, t: float) -> float:
         """Shorten a step so it ends exactly at the next event or the horizon."""
-        t = self.patient.t_s
-        events = self.scenario.events
-        if self._next_event < len(events):
-            duration_s = min(duration_s, max(events[self._next_event].at_s - t, 0.0))
-        h = self.horizon_s
-        if h is not None:
-            duration_s = min(duration_s, max(h - t, 0.0))
-        return duration_s
+        end = min(self._event_times[self._next_event], self.horizon_s or math.inf)
+        return duration_s if t + duration_s <= end else max(end - t, 0.0)
 
     def _apply_due_events(self) -> None:
+        if self._event_times[self._next_event] > self.patient.t_s + TIME_EPS_S:
+            return  # the common case: nothing due
         events = self.scenario.events
         while self._next_event < len(events) \
                 and events[self._next_event].at_s <= self.patient.t_s + TIME_EPS_S:
@@ -420,7 +417,8 @@ class PatientRunner:
         breaths_mode = s.publish_mode == "breaths"
         period = 1.0 / s.publish_rate_hz
         sample_period = period if (not breaths_mode or s.breath_waveforms) else 0.0
-        duration = self._step_limit_s(BREATH_STEP_MAX_S if breaths_mode else s.chunk_s)
+        duration = self._step_limit_s(BREATH_STEP_MAX_S if breaths_mode else s.chunk_s,
+                                      self.patient.t_s)
         try:
             if duration > TIME_EPS_S:
                 chunk = self.patient.advance(duration, sample_period, s.stop_on_failure,
