@@ -6,9 +6,13 @@ the contract (``STATE_FIELDS``, ``FLOAT_STREAMS``); stamps are simulated time.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
@@ -31,10 +35,54 @@ def stamp(t_s: float) -> Time:
 
 
 class SampleEncoder:
-    """The message objects the sample hot path reuses (fill, publish, fill again)."""
+    """Publishes sample rows: the Float64 streams, ``state`` and ``clock`` (the hot path).
 
-    def __init__(self) -> None:
+    Reuses one message object per type; with ``write`` (a recording) each message
+    is serialised once, published as bytes and written with its time in ns.
+    """
+
+    def __init__(self, pubs: dict[str, Any]) -> None:
         self.state, self.float, self.clock = RespiratoryState(), Float64(), Clock()
+        self._streams = [(pubs[n], COLUMN[col], pubs[n].topic_name)
+                         for n, col in c.FLOAT_STREAMS.items()]
+        self._state = (pubs["state"], pubs["state"].topic_name)
+        self._clock = (pubs["clock"], pubs["clock"].topic_name)
+
+    def publish(self, rows: np.ndarray, offset_s: float, clock: bool,
+                write: Callable[[str, int, bytes], Any] | None) -> None:
+        msg, fmsg, cmsg = self.state, self.float, self.clock
+        (state_pub, state_topic), (clock_pub, clock_topic) = self._state, self._clock
+        fields, streams = c.STATE_FIELDS, self._streams
+        for row in rows.tolist():
+            t = offset_s + row[0]
+            st = stamp(t)
+            msg.header.stamp = st
+            msg.breath_index = int(row[1])
+            for field, value in zip(fields, row[2:], strict=True):
+                setattr(msg, field, value)
+            if clock:
+                cmsg.clock = st
+            if write is None:
+                for pub, col, _ in streams:
+                    fmsg.data = row[col]
+                    pub.publish(fmsg)
+                state_pub.publish(msg)
+                if clock:
+                    clock_pub.publish(cmsg)
+                continue
+            ns = round(t * 1e9)
+            for pub, col, topic in streams:
+                fmsg.data = row[col]
+                data = serialize_message(fmsg)
+                pub.publish(data)
+                write(topic, ns, data)
+            data = serialize_message(msg)
+            state_pub.publish(data)
+            write(state_topic, ns, data)
+            if clock:
+                data = serialize_message(cmsg)
+                clock_pub.publish(data)
+                write(clock_topic, ns, data)
 
 
 def breath_message(row: list[float], offset_s: float) -> tuple[BreathMetrics, float]:

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import sys
+import threading
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -95,3 +96,23 @@ def parameter_file_warnings(args: list[str], fq_name: str) -> list[str]:
             out.append(f"parameter file {path} has no parameters for {fq_name} "
                        f"(entries: {names}): running on defaults")
     return out
+
+
+def spin_in_thread(executor: Any, node: Any, stopped: Callable[[], bool],
+                   slice_s: float = 0.1) -> threading.Thread:
+    """Serve ``node``'s callbacks (subscriptions, services, parameters) in a daemon thread
+    while the main thread simulates; a failing callback is logged and serving goes on."""
+    from rclpy.executors import ExternalShutdownException
+
+    def spin() -> None:
+        while not stopped() and node.context.ok():
+            try:
+                executor.spin_once(timeout_sec=slice_s)
+            except (ExternalShutdownException, KeyboardInterrupt):
+                break
+            except Exception as exc:  # noqa: BLE001 - keep serving
+                node.get_logger().error(f"callback failed: {exc!r}")
+
+    thread = threading.Thread(target=spin, name=f"{node.get_name()}-executor", daemon=True)
+    thread.start()
+    return thread

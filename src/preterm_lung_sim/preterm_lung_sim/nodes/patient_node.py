@@ -22,7 +22,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
@@ -40,9 +40,8 @@ from preterm_lung_sim.runner.runner import OK, WARN, DiagnosticReport, PatientRu
 from . import _messages as m
 from . import _qos
 from ._parameters import NodeParameters
-from ._startup import create_node, init_rclpy, parameter_file_warnings
+from ._startup import create_node, init_rclpy, parameter_file_warnings, spin_in_thread
 
-SPIN_SLICE_S = 0.1
 GIL_SWITCH_S = 0.0005  # let the executor thread in quickly when r = 0
 
 
@@ -95,10 +94,7 @@ class PatientNode(Node):
         self._pubs = {t.name: self.create_publisher(
             types[t.msg_type], self.clock_topic if t.name == "clock" else t.name,
             _qos.profile(t.qos)) for t in c.TOPICS if t.direction == "out"}
-        self._encoder = m.SampleEncoder()
-        self._stream_pubs = [(self._pubs[n], m.COLUMN[col], self._pubs[n].topic_name)
-                             for n, col in c.FLOAT_STREAMS.items()]
-        self._state_clock = [(self._pubs[n], self._pubs[n].topic_name) for n in ("state", "clock")]
+        self._encoder = m.SampleEncoder(self._pubs)
         self._seen: dict[tuple[str, int], None] = {}
         for name in c.COMMAND_TOPICS:  # latched and default-QoS publishers alike
             for qos in (_qos.COMMAND_QOS, _qos.COMMAND_VOLATILE_QOS):
@@ -160,43 +156,9 @@ class PatientNode(Node):
         recorder.close(self.runner)
 
     def samples(self, rows: np.ndarray, offset_s: float, clock: bool) -> None:
-        """Streams, state and clock of each sample row (the hot path: inlined)."""
-        enc, streams = self._encoder, self._stream_pubs
-        msg, fmsg, cmsg = enc.state, enc.float, enc.clock
-        (state_pub, state_topic), (clock_pub, clock_topic) = self._state_clock
-        fields = c.STATE_FIELDS
         write = self.recorder.writer.write_serialized if self.recorder is not None else None
         try:
-            for row in rows.tolist():
-                t = offset_s + row[0]
-                st = m.stamp(t)
-                ns = round(t * 1e9)
-                msg.header.stamp = st
-                msg.breath_index = int(row[1])
-                for field, value in zip(fields, row[2:], strict=True):
-                    setattr(msg, field, value)
-                if clock:
-                    cmsg.clock = st
-                if write is None:
-                    for pub, col, _ in streams:
-                        fmsg.data = row[col]
-                        pub.publish(fmsg)
-                    state_pub.publish(msg)
-                    if clock:
-                        clock_pub.publish(cmsg)
-                    continue
-                for pub, col, topic in streams:
-                    fmsg.data = row[col]
-                    data = serialize_message(fmsg)
-                    pub.publish(data)
-                    write(topic, ns, data)
-                data = serialize_message(msg)
-                state_pub.publish(data)
-                write(state_topic, ns, data)
-                if clock:
-                    data = serialize_message(cmsg)
-                    clock_pub.publish(data)
-                    write(clock_topic, ns, data)
+            self._encoder.publish(rows, offset_s, clock, write)
         except (RecordingError, OSError) as exc:
             self._recording_failed(exc)
 
@@ -211,8 +173,7 @@ class PatientNode(Node):
                            m.waveform_message(msg, waveforms[0], offset_s, period), t_end)
 
     def clock(self, t_s: float) -> None:
-        self._encoder.clock.clock = m.stamp(t_s)
-        self._emit(self._pubs["clock"], self._encoder.clock, t_s)
+        self._emit(self._pubs["clock"], Clock(clock=m.stamp(t_s)), t_s)
 
     def diagnostics(self, report: DiagnosticReport) -> None:
         arr = m.diagnostic_array(report, self.get_fully_qualified_name())
@@ -242,21 +203,6 @@ class PatientNode(Node):
         return self._ack_cache[0]
 
     # ------------------------------------------------------------------ threads
-    def spin_thread(self, executor: SingleThreadedExecutor) -> threading.Thread:
-        """Start the executor thread (subscriptions, services, parameters)."""
-        def spin() -> None:
-            while not self.runner.stopped and self.context.ok():
-                try:
-                    executor.spin_once(timeout_sec=SPIN_SLICE_S)
-                except (ExternalShutdownException, KeyboardInterrupt):
-                    break
-                except Exception as exc:  # noqa: BLE001 - keep serving
-                    self.get_logger().error(f"callback failed: {exc!r}")
-
-        thread = threading.Thread(target=spin, name="patient-executor", daemon=True)
-        thread.start()
-        return thread
-
     def close(self) -> None:
         """Finalise the recording (command history and result records, then the summary)."""
         if self.recorder is not None:
@@ -286,7 +232,7 @@ def main(args: list[str] | None = None) -> int:
         sys.setswitchinterval(GIL_SWITCH_S)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        thread = node.spin_thread(executor)
+        thread = spin_in_thread(executor, node, lambda: runner.stopped)
         s = runner.settings
         node.get_logger().info(
             f"patient running: scenario {runner.scenario.name}, real_time_factor "
