@@ -382,11 +382,6 @@ class PatientRunner:
         self._clock_wall = now
         return True
 
-    def _step_limit_s(self, duration_s: float, t: float) -> float:
-        """Shorten a step so it ends exactly at the next event or the horizon."""
-        end = min(self._event_times[self._next_event], self.horizon_s or math.inf)
-        return duration_s if t + duration_s <= end else max(end - t, 0.0)
-
     def _apply_due_events(self) -> None:
         if self._event_times[self._next_event] > self.patient.t_s + TIME_EPS_S:
             return  # the common case: nothing due
@@ -411,14 +406,20 @@ class PatientRunner:
 
     def step(self) -> None:
         """Integrate one step (a chunk, or a breath) and publish its output."""
-        self._apply_due_events()
-        s = self.settings
-        was_failed = self.patient.failed
+        patient, s = self.patient, self.settings
+        t = patient.t_s
+        # the next event or the horizon, whichever comes first (inf: none)
+        stop_s = min(self._event_times[self._next_event], self.horizon_s or math.inf)
+        if stop_s <= t + TIME_EPS_S:
+            self._apply_due_events()
+            stop_s = min(self._event_times[self._next_event], self.horizon_s or math.inf)
+        was_failed = patient.failed
         breaths_mode = s.publish_mode == "breaths"
-        period = 1.0 / s.publish_rate_hz
-        sample_period = period if (not breaths_mode or s.breath_waveforms) else 0.0
-        duration = self._step_limit_s(BREATH_STEP_MAX_S if breaths_mode else s.chunk_s,
-                                      self.patient.t_s)
+        sample_period = 1.0 / s.publish_rate_hz if (not breaths_mode or s.breath_waveforms) \
+            else 0.0
+        duration = BREATH_STEP_MAX_S if breaths_mode else s.chunk_s
+        if t + duration > stop_s:  # end exactly at the event / the horizon
+            duration = max(stop_s - t, 0.0)
         try:
             if duration > TIME_EPS_S:
                 chunk = self.patient.advance(duration, sample_period, s.stop_on_failure,
@@ -432,6 +433,8 @@ class PatientRunner:
             return
         if chunk is not None:
             self._publish(chunk.samples, chunk.breaths, breaths_mode)
+        if patient.t_s + TIME_EPS_S < stop_s and not (patient.failed and not was_failed):
+            return  # the common case: nothing else happened in this step
         self._apply_due_events()
         if self.patient.failed and not was_failed:
             ttf = self.patient.failure_time_s or 0.0
