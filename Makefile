@@ -15,9 +15,10 @@ demo: setup
 test: setup
 	$(WITH_ROS) $(VENV_PY) -m pytest tests -q
 
-# Model, contract, runner and unit tests: no DDS, no ROS processes (under a minute).
+# Model, contract, runner and unit tests: no DDS, no ROS processes, in parallel on
+# every core (pytest-xdist; ~25 s on 2 cores). `make test` stays serial (DDS timing).
 test-fast: setup
-	$(WITH_ROS) $(VENV_PY) -m pytest tests -q -m "not ros and not slow"
+	$(WITH_ROS) $(VENV_PY) -m pytest tests -q -m "not ros and not slow" -n auto
 
 lint:
 	@if [ -x .venv/bin/ruff ]; then .venv/bin/ruff check .; else ruff check .; fi
