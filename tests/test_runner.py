@@ -227,3 +227,26 @@ def test_settings_reject_huge_chunk_buffers() -> None:
 def test_event_is_plain_data() -> None:
     e = Event(5.0, "apnea_s", 20.0)
     assert e.describe() == "t = 5 s: apnea of 20 s"
+
+
+def test_breaths_mode_pacing_holds_each_breath_until_due() -> None:
+    clock = FakeClock()
+    sink = ListSink()
+    r = runner("high_cw", sink, clock=clock, real_time_factor=10.0, publish_mode="breaths")
+    waits: list[float] = []
+    seen_at_wait: list[int] = []
+
+    def wait(timeout: float | None = None) -> bool:
+        seen_at_wait.append(len(sink.breath_rows))  # nothing published before it is due
+        waits.append(timeout or 0.0)
+        clock.t += timeout or 0.0
+        return False
+
+    r._stop_event.wait = wait  # type: ignore[method-assign]
+    for _ in range(3):
+        before = len(sink.breath_rows)
+        r.run_once()
+        assert len(sink.breath_rows) == before + 1
+        assert seen_at_wait[-1] == before
+    # one breath = 1 s simulated at 60/min; at r = 10 it is due 0.1 s after the last
+    assert sum(waits) == pytest.approx(r.patient.t_s / 10.0, rel=1e-6)
