@@ -86,8 +86,20 @@ def run_loop(ros_env: dict[str, str], tmp_path: Path, name: str, rtf: float,
                 "-p", f"cpap_cmh2o:={CPAP}"], log=tmp_path / "controller.log")
             patient = start_node(pg, "patient_node", [
                 "--params-file", str(params_file), "-p", f"real_time_factor:={rtf}",
-                "-p", "stop_on_failure:=true", "-p", f"breath_sync:={str(lockstep).lower()}"],
+                "-p", "stop_on_failure:=true", "-p", f"breath_sync:={str(lockstep).lower()}",
+                "-p", "start_paused:=true"],
                 log=tmp_path / "patient.log")
+            # breath is volatile: resume only once the controller reads it and the patient
+            # sees its breath_ack publisher, so lockstep holds from breath 0 (as the trial does)
+            node = client.node
+
+            def ready() -> bool:
+                readers = [i.node_name for i in node.get_subscriptions_info_by_topic("/breath")]
+                acks = diag.msgs and diag_values(diag.last).get("breath_ack_publishers") == "1"
+                return "cpap_controller" in readers and bool(acks) and node.count_publishers(
+                    "/breath") > 0
+            client.wait_for(ready, START_TIMEOUT, "controller reading breath, ack seen", patient)
+            client.pause(False, patient)
             client.wait_for(lambda: len(breaths) > 0, START_TIMEOUT, "first breath", patient)
             t0 = time.monotonic()
             client.wait_for(lambda: breaths.last.failed, 300, "failure", patient)
