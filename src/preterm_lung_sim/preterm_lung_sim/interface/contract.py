@@ -293,11 +293,6 @@ def check_standard(name: str, value: Any) -> None:
         raise ParameterError(f"parameter '{name}' = {value!r}: must be true or false")
 
 
-def node_parameter_names() -> frozenset[str]:
-    """Names a parameter file may hold besides model parameters (node + standard)."""
-    return frozenset(PATIENT_PARAM_BY_NAME) | STANDARD_PARAMETERS
-
-
 def split_parameters(flat: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """Flat parameters -> (model parameters, node parameters); standard ones dropped."""
     model: dict[str, Any] = {}
