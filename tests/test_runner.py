@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from preterm_lung_sim.interface.scenario import Event, Scenario, load_scenario, run_batch
+from preterm_lung_sim.interface.scenario import Event, Scenario, load_scenario
+from preterm_lung_sim.runner.engine import run_batch
 from preterm_lung_sim.model.breath_loop import METRIC_NAMES
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.runner.runner import ERROR, OK, WARN, PatientRunner, Settings
@@ -90,8 +91,8 @@ def test_breaths_mode_equals_samples_mode_and_batch() -> None:
     # sampling stops the adaptive integrator at sample times: same breaths within the
     # solver tolerance (rtol 3e-4), not bit-identical
     np.testing.assert_allclose(a.all_breaths, b.all_breaths, rtol=2e-3, atol=1e-6)
-    patient, metrics = run_batch(load_scenario("s3"))
-    assert patient.failure_time_s == ra.patient.failure_time_s
+    outcome, metrics = run_batch(load_scenario("s3"))
+    assert outcome.ttf_s == ra.patient.failure_time_s
     np.testing.assert_array_equal(metrics, a.all_breaths)
     # breaths mode publishes no samples and one clock per breath
     assert not a.sample_rows and len(a.clocks) == len(a.all_breaths)

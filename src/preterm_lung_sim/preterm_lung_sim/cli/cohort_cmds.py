@@ -12,7 +12,7 @@ from typing import Any
 
 import yaml
 
-from .main import CliError
+from .errors import CliError
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -59,8 +59,10 @@ def export_patient(spec: Any, patient_id: int) -> str:
         nested.setdefault(group, {})[key] = value
     header = (f"# cohort {spec.name}, patient {patient_id}: arm {arm.name} "
               f"({arm.describe()}), sample {sample}\n"
-              f"# run: preterm-lung simulate THIS_FILE --max-hours {arm.max_hours:g}\n")
-    return header + yaml.safe_dump({"/**": {"ros__parameters": nested}}, sort_keys=False)
+              "# run: preterm-lung simulate THIS_FILE (the horizon is the arm's)\n")
+    document = {"name": f"{spec.name}_{patient_id}", "horizon_h": arm.max_hours,
+                "parameters": nested}
+    return header + yaml.safe_dump(document, sort_keys=False)
 
 
 def _print_summary(summary: dict[str, Any], out: Path) -> None:

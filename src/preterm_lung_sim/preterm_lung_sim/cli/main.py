@@ -12,29 +12,13 @@ import argparse
 import signal
 import sys
 
-from preterm_lung_sim.model.params import ParameterError
-from preterm_lung_sim.model.patient import SolverError
+from .errors import CliError, user_errors
 
-
-class CliError(Exception):
-    """A user-facing error: printed as one line, exit code 2."""
-
-
-def user_errors() -> tuple[type[BaseException], ...]:
-    """Exception types reported as one line (recording errors only if importable)."""
-    errors: list[type[BaseException]] = [CliError, ParameterError, SolverError]
-    try:
-        from preterm_lung_sim.recording.bag_reader import BagError
-        from preterm_lung_sim.recording.bag_writer import RecordingError
-
-        errors += [BagError, RecordingError]
-    except ImportError:  # recording extras not installed
-        pass
-    return tuple(errors)
+__all__ = ["CliError", "build_parser", "main", "user_errors"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import cohort_cmds, model_cmds, recording_cmds, trial_cmds
+    from . import cohort_cmds, model_cmds, monitor_cmds, recording_cmds, trial_cmds
 
     parser = argparse.ArgumentParser(
         prog="preterm-lung",
@@ -46,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     recording_cmds.add_parsers(sub)
     cohort_cmds.add_parsers(sub)
     trial_cmds.add_parsers(sub)
+    monitor_cmds.add_parsers(sub)
     return parser
 
 

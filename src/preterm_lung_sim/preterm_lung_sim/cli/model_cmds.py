@@ -1,4 +1,9 @@
-"""Model subcommands: steady-state, simulate, table5, stability, calibrate, reproduce."""
+"""Model subcommands: steady-state, simulate, table5, stability, calibrate, reproduce.
+
+Each command parses its arguments, calls the room that does the work (the one
+loop for ``simulate``, :mod:`preterm_lung_sim.paper` for the paper's tables)
+and prints.
+"""
 
 from __future__ import annotations
 
@@ -8,26 +13,24 @@ import math
 import shlex
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
+from preterm_lung_sim.interface.scenario import DEFAULT_HORIZON_H, Scenario, load_scenario
 from preterm_lung_sim.model import stability as stab
 from preterm_lung_sim.model.params import PatientParams
-from preterm_lung_sim.model.patient import Patient
-from preterm_lung_sim.model.scenarios import (
-    TABLE5,
-    VARIANTS,
-    resolve,
-    run_to_failure,
-    scenario_params,
-)
+from preterm_lung_sim.model.scenarios import TABLE5
 from preterm_lung_sim.model.steady_state import KEYS, steady_state
+from preterm_lung_sim.paper import calibration as cal
+from preterm_lung_sim.paper.reproduce import reproduction_report, stability_markdown
+from preterm_lung_sim.paper.table5 import run_table5, table5_markdown
+from preterm_lung_sim.recording.batch import record_run
+from preterm_lung_sim.runner.engine import run_scenario
 
-from .main import CliError
-
-#: Hours after which a Table 5 cell is reported as "no failure" (paper max: 24.7 h).
-TABLE5_MAX_HOURS = 60.0
+from .errors import CliError
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -42,8 +45,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="breathing rate (default: constant for s1..s14, variable with "
                    "--apnea as in Table 5; the file's for YAML)")
     p.add_argument("--apnea", action="store_true", help="one 20 s apnea at 2 min")
-    p.add_argument("--max-hours", type=float, default=TABLE5_MAX_HOURS,
-                   help=f"stop after this many simulated hours (default {TABLE5_MAX_HOURS:g})")
+    p.add_argument("--max-hours", type=float, default=None,
+                   help="stop after this many simulated hours (default: the scenario's "
+                   f"horizon_h, else {DEFAULT_HORIZON_H:g})")
     p.add_argument("--record", metavar="BAG", default=None,
                    help="also write a rosbag2 MCAP recording of every topic to BAG")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -95,13 +99,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 # ------------------------------------------------------------------ helpers
 def _params_for(config: str) -> PatientParams:
-    """A preset (high_cw), a Table 5 row, or a scenario / parameter YAML path.
-
-    One resolver for the node and the CLI (``interface.scenario``): a ``ros2 param
-    dump`` of a running patient is accepted (its node parameters are not the model's).
-    """
-    from preterm_lung_sim.interface.scenario import load_scenario
-
+    """A preset, a Table 5 row, or a scenario / parameter YAML (``interface.scenario``)."""
     return load_scenario(config).params
 
 
@@ -125,82 +123,83 @@ def cmd_steady_state(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------ simulate
-def simulation_params(name: str, rate: str | None, apnea: bool) -> tuple[str, PatientParams]:
-    """Parameters of ``simulate``'s SCENARIO with the rate/apnea options applied."""
-    key, row = resolve(name)
-    params = scenario_params(row) if row is not None else _params_for(key)
-    if row is not None and apnea and rate is None:
-        rate = "variable"  # Table 5's apnea column is "variable f including a 20 s apnea"
+def simulation_scenario(name: str, rate: str | None, apnea: bool) -> Scenario:
+    """``simulate``'s SCENARIO with the --rate / --apnea options on top.
+
+    A Table 5 row with --apnea and no --rate runs Table 5's apnea column
+    (variable f with one 20 s apnea at 2 min); everything else of the scenario
+    (events, horizon, parameters) is kept.
+    """
+    key = name.lower()
+    key = f"s{key}" if key.isdigit() else key
+    if key in TABLE5:
+        variant = ("variable_apnea" if apnea and rate in (None, "variable") else
+                   "variable" if rate == "variable" else "constant")
+        if apnea and rate == "constant":
+            return load_scenario(key, {"breathing.apnea": True}, variant="constant")
+        return load_scenario(key, variant=variant)
     changes: dict[str, Any] = {}
     if rate is not None:
-        changes["rate_mode"] = rate
+        changes["breathing.rate_mode"] = rate
     if apnea:
-        changes["apnea"] = True
-    return key, params.replace(breathing=changes) if changes else params
+        changes["breathing.apnea"] = True
+    return load_scenario(name, changes)
 
 
-def run_simulation(name: str, rate: str | None, apnea: bool, max_hours: float,
+def run_simulation(name: str, rate: str | None, apnea: bool, max_hours: float | None,
                    record: str | None = None, progress: bool = False) -> dict[str, Any]:
-    """One simulation to failure; the ``simulate --json`` object."""
-    if not (max_hours > 0 and math.isfinite(max_hours)):
+    """One simulation on the one loop; the ``simulate --json`` object."""
+    if max_hours is not None and not (max_hours > 0 and math.isfinite(max_hours)):
         raise CliError(f"--max-hours = {max_hours!r} must be a positive number of hours")
-    key, params = simulation_params(name, rate, apnea)
-    patient = Patient(params)
-    bar = _progress_bar(max_hours * 3600.0, f"simulate {key}") if progress else None
-    update = (lambda t_s: bar.update(t_s - bar.n)) if bar is not None else None
+    scenario = simulation_scenario(name, rate, apnea)
+    if max_hours is None:
+        max_hours = scenario.horizon_s / 3600.0 if scenario.horizon_s else DEFAULT_HORIZON_H
+    bar = tqdm(total=max_hours * 3600.0, desc=f"simulate {scenario.name}", unit="sim-s",
+               unit_scale=True, file=sys.stderr, leave=False,
+               disable=not (progress and sys.stderr.isatty()))
     start = time.perf_counter()
-    try:
+    with bar:
+        def update(t_s: float) -> None:
+            bar.update(t_s - bar.n)
+
         if record:
-            breaths = _record(patient, record, _scenario_metadata(key, params), max_hours,
-                              update)
+            result = record_run(scenario, record, max_hours=max_hours, progress=update,
+                                metadata=_scenario_metadata(scenario))
+            ttf, breaths, simulated_s = (result.failure_time_s, result.breaths,
+                                         result.simulated_s)
+            events = sum(1 for c in result.commands if c["source"] == "scenario")
         else:
-            breaths = len(patient.run(max_hours, progress=update))
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - start
-    ttf = patient.failure_time_s
+            outcome = run_scenario(scenario, max_hours=max_hours, progress=update)
+            ttf, breaths, simulated_s = outcome.ttf_s, outcome.breaths, outcome.simulated_s
+            events = sum(1 for c in outcome.history if c.source == "scenario")
+    params = scenario.params
     return {
-        "scenario": key,
+        "scenario": scenario.name,
         "rate": params.breathing.rate_mode,
         "apnea": params.breathing.apnea,
         "ttf_hours": None if ttf is None else ttf / 3600.0,
         "breaths": breaths,
-        "simulated_hours": patient.t_s / 3600.0,
-        "wall_s": wall,
+        "simulated_hours": simulated_s / 3600.0,
+        "horizon_hours": max_hours,
+        "events_applied": events,
+        "wall_s": time.perf_counter() - start,
     }
 
 
-def _scenario_metadata(key: str, params: PatientParams) -> dict[str, Any]:
+def _scenario_metadata(scenario: Scenario) -> dict[str, Any]:
     """What a recording needs to say which run it is (MCAP metadata)."""
-    row = TABLE5.get(key)
+    params = scenario.params
     return {
         "scenario": {
-            "name": key,
+            "name": scenario.name,
             "rate": params.breathing.rate_mode,
             "apnea": params.breathing.apnea,
-            "description": row.describe() if row else f"scenario file {key}",
+            "description": scenario.description or f"scenario {scenario.name}",
+            "horizon_s": scenario.horizon_s,
+            "events": [e.describe() for e in scenario.events],
         },
         "command": shlex.join(["preterm-lung", *sys.argv[1:]]),
     }
-
-
-def _record(patient: Patient, path: str, metadata: dict[str, Any], max_hours: float,
-            progress: Any) -> int:
-    try:
-        from preterm_lung_sim.recording.batch import record_run
-    except ImportError as exc:
-        raise CliError(f"--record needs the recording extras (mcap): {exc}") from None
-    result = record_run(patient, path, max_hours=max_hours, metadata=metadata,
-                        progress=progress)
-    return int(result.breaths)
-
-
-def _progress_bar(total: float, desc: str) -> Any:
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="sim-s", unit_scale=True, file=sys.stderr,
-                disable=not sys.stderr.isatty(), leave=False)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -218,129 +217,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 # -------------------------------------------------------------------- table5
-def table5_cell(name: str, variant: str, max_hours: float = TABLE5_MAX_HOURS,
-                overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """TTF of one Table 5 cell beside the paper's value."""
-    start = time.perf_counter()
-    patient = run_to_failure(name, variant, overrides, max_hours=max_hours)
-    ttf_s = patient.failure_time_s
-    ttf = None if ttf_s is None else ttf_s / 3600.0
-    paper = TABLE5[name].paper_ttf_hours[VARIANTS.index(variant)]
-    return {"scenario": name, "variant": variant, "ttf_hours": ttf, "paper_hours": paper,
-            "ratio": None if ttf is None else ttf / paper, "breaths": patient.breath_index,
-            "wall_s": time.perf_counter() - start}
-
-
-def run_table5(jobs: int = 2, scenarios: list[str] | None = None,
-               progress: bool = True,
-               overrides: dict[str, Any] | None = None) -> list[dict[str, Any]]:
-    """Every requested cell, in table order, run on ``jobs`` processes."""
-    from tqdm import tqdm
-
-    if jobs < 1:
-        raise CliError(f"--jobs = {jobs} must be at least 1")
-    names = [resolve(s)[0] for s in scenarios] if scenarios else list(TABLE5)
-    for name in names:
-        if name not in TABLE5:
-            raise CliError(f"'{name}' is not a Table 5 row (s1..s14)")
-    # Longest cells (braking) first so both workers stay busy to the end.
-    cells = sorted(((n, v) for n in names for v in VARIANTS),
-                   key=lambda c: -TABLE5[c[0]].paper_ttf_hours[0])
-    results: dict[tuple[str, str], dict[str, Any]] = {}
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(table5_cell, n, v, TABLE5_MAX_HOURS, overrides) for n, v in cells]
-        with tqdm(total=len(futures), desc="table5", unit="cell", file=sys.stderr,
-                  disable=not progress) as bar:
-            for fut in as_completed(futures):
-                cell = fut.result()
-                results[(cell["scenario"], cell["variant"])] = cell
-                bar.update(1)
-    return [results[(n, v)] for n in names for v in VARIANTS]
-
-
-def table5_markdown(cells: list[dict[str, Any]], tags: dict[tuple[str, str], str] | None = None,
-                    ) -> str:
-    """Table 5 as Markdown: ours | paper | ratio per variant (ratio tagged F/S/H if given)."""
-    by_key = {(c["scenario"], c["variant"]): c for c in cells}
-    names = list(dict.fromkeys(c["scenario"] for c in cells))
-    head = ["Sim", "Condition"]
-    for v in ("constant f", "variable f", "variable f + AE"):
-        head += [f"{v}: ours (h)", "paper (h)", "ratio"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for n in names:
-        row = [n, TABLE5[n].describe()]
-        for v in VARIANTS:
-            c = by_key[(n, v)]
-            ratio = "-" if c["ratio"] is None else f"{c['ratio']:.2f}"
-            if tags is not None:
-                ratio += f" {TAG_LETTERS[tags[(n, v)]]}"
-            row += [_fmt(c["ttf_hours"]), f"{c['paper_hours']:g}", ratio]
-        lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines)
-
-
-#: Cell tags of the calibration bookkeeping (docs/model.md, "Volume-loss rule").
-TAG_LETTERS = {"fit": "F", "selection": "S", "held-out": "H"}
-
-
-def _within(cells: list[dict[str, Any]], tolerance: float) -> list[dict[str, Any]]:
-    return [c for c in cells if c["ratio"] is not None and abs(c["ratio"] - 1.0) <= tolerance]
-
-
-def table5_summary(cells: list[dict[str, Any]], tolerance: float = 0.15,
-                   tags: dict[tuple[str, str], str] | None = None) -> str:
-    """Which cells are within ``tolerance`` of the paper (per tag), and the others."""
-    ok = _within(cells, tolerance)
-    off = sorted((c for c in cells if c not in ok),
-                 key=lambda c: -abs(math.log(c["ratio"])) if c["ratio"] else -math.inf)
-    head = f"**{len(ok)} of {len(cells)} cells within {tolerance:.0%} of the paper"
-    if tags is not None:
-        parts = []
-        for tag in TAG_LETTERS:
-            mine = [c for c in cells if tags[(c["scenario"], c["variant"])] == tag]
-            if mine:
-                parts.append(f"{tag} ({TAG_LETTERS[tag]}): {len(_within(mine, tolerance))} of "
-                             f"{len(mine)}")
-        head += "; " + ", ".join(parts)
-    lines = [head + ".**"]
-    if off:
-        lines.append("Outside: " + ", ".join(
-            f"{c['scenario']} {c['variant']} (x{c['ratio']:.2f})" if c["ratio"] else
-            f"{c['scenario']} {c['variant']} (no failure)" for c in off) + ".")
-        cpap = [c for c in off if TABLE5[c["scenario"]].cpap_trigger_f_rec > 0.0]
-        lines.append(f"{len(cpap)} of the {len(off)} cells outside are CPAP rows; "
-                     "docs/model.md, 'Volume-loss rule', discusses the departures.")
-    return "\n".join(lines)
-
-
-def table5_effects(cells: list[dict[str, Any]]) -> str:
-    """The paper's effects as ratios per column: closure factor, s12/s11, orderings."""
-    from preterm_lung_sim.model.scenarios import CLOSURE_PAIRS, PAPER_ORDERINGS
-
-    ttf = {(c["scenario"], c["variant"]): c["ttf_hours"] for c in cells}
-    lines = ["| effect | paper | " + " | ".join(f"{v}: ours" for v in VARIANTS) + " |",
-             "|---|---|" + "---|" * len(VARIANTS)]
-
-    def ratio(a: str, b: str, v: str) -> str:
-        x, y = ttf.get((a, v)), ttf.get((b, v))
-        return "-" if not x or not y else f"{x / y:.3f}"
-
-    for plain, closed in (*CLOSURE_PAIRS, ("s11", "s12")):
-        paper = TABLE5[closed].paper_ttf_hours[0] / TABLE5[plain].paper_ttf_hours[0]
-        lines.append(f"| {closed}/{plain} | {paper:.3f} | "
-                     + " | ".join(ratio(closed, plain, v) for v in VARIANTS) + " |")
-    held = []
-    for v in VARIANTS:
-        bad = [f"{a} < {b}" for a, b in PAPER_ORDERINGS
-               if ttf.get((a, v)) is None or ttf.get((b, v)) is None
-               or not ttf[(a, v)] < ttf[(b, v)]]  # type: ignore[operator]
-        held.append(f"{v}: {len(PAPER_ORDERINGS) - len(bad)} of {len(PAPER_ORDERINGS)}"
-                    + (f" (broken: {', '.join(bad)})" if bad else ""))
-    lines += ["", "Orderings of the paper (each 'a < b' in TTF) that hold: " + "; ".join(held)
-              + "."]
-    return "\n".join(lines)
-
-
 def cmd_table5(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     cells = run_table5(args.jobs, args.scenarios, progress=not args.json)
@@ -366,26 +242,8 @@ def cmd_stability(args: argparse.Namespace) -> int:
     return 0
 
 
-def stability_markdown(results: list[stab.StabilityResult]) -> str:
-    lines = ["| parameter | factor | P_el eq (cmH2O) | V_c eq (ml) | max Re(lambda) (1/s) "
-             "| stable |",
-             "|---|---|---|---|---|---|"]
-    for r in results:
-        max_re = max((e.real for e in r.eigenvalues), default=float("nan"))
-        stable = {True: "yes", False: "NO", None: r.note or "-"}[r.stable]
-        lines.append(f"| {r.parameter} | x{r.factor:g} | {_fmt(r.p_el_cmh2o, 4)} | "
-                     f"{_fmt(r.v_c_ml, 4)} | {max_re:.4g} | {stable} |")
-    return "\n".join(lines)
-
-
 # ----------------------------------------------------------------- calibrate
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from concurrent.futures import ProcessPoolExecutor
-
-    from tqdm import tqdm
-
-    from preterm_lung_sim.model import calibration as cal
-
     if args.list:
         for name, options in cal.CANDIDATES.items():
             print(f"{name:26s} {json.dumps(options)}")
@@ -447,87 +305,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------- reproduce
-PRESETS = ("high_cw", "low_cw", "high_cw_braking", "low_cw_braking")
-
-
-def table4_markdown() -> str:
-    """Table 4: every steady-state output beside the paper's value."""
-    from preterm_lung_sim.model.steady_state import TABLE4, paper_value
-
-    lines = ["| output | " + " | ".join(f"{p}: ours | paper" for p in PRESETS) + " |",
-             "|---|" + "---|---|" * len(PRESETS)]
-    ours = {p: steady_state(_params_for(p)) for p in PRESETS}
-    for key in KEYS:
-        row = [key]
-        for p in PRESETS:
-            ref = paper_value(TABLE4[p], key)
-            row += [f"{ours[p][key]:.4g}", "-" if ref is None else f"{ref:g}"]
-        lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines)
-
-
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from preterm_lung_sim import __version__
-    from preterm_lung_sim.model import calibration as cal
-
-    start = time.perf_counter()
-    cells = run_table5(args.jobs)
-    tags = cal.cell_tags()
-    alt_tags = cal.cell_tags(cal.TWO_PARAMETER_FIT_CELLS)
-    alt = run_table5(args.jobs, overrides=cal.two_parameter_overrides())
-    fitted = ", ".join(f"{k} = {v:.4g}" for k, v in cal.TWO_PARAMETER_VALUES.items())
-    parts = [
-        "# Reproduction of the paper's tables",
-        "",
-        f"Generated by `make reproduce` (`preterm-lung reproduce`), preterm_lung_sim "
-        f"{__version__}, in {{wall}} s. Do not edit by hand; docs/model.md explains every "
-        "departure.",
-        "",
-        "## Table 4: steady state without volume loss",
-        "",
-        "Paper values as printed. Table 4's 'P_el' row is compared with `p_ldyn` = P_el + "
-        "P_ve and its 'V_A dot' row with airway-opening flow (docs/model.md, 'Table 4 rows'); "
-        "`p_el` (static recoil) and alveolar flow have no paper row. Tolerance in "
-        "tests/test_model_steady_state.py: 10%, or 0.3 cmH2O / 2 ml/s for range ends.",
-        "",
-        table4_markdown(),
-        "",
-        "## Table 5: time to failure (hours to 90% volume loss)",
-        "",
-        f"Volume-loss rule: the default reading ({cal.describe_default()}; docs/model.md, "
-        "'Volume-loss rule'). Every ratio is tagged: **F** = fitted on (the gain is fitted "
-        f"on {', '.join(cal.DEFAULT_FIT_CELLS)} constant f), **S** = used for selection (the "
-        "readings were compared on the constant-f column), **H** = held out (never looked "
-        "at while fitting or choosing).",
-        "",
-        table5_markdown(cells, tags),
-        "",
-        table5_summary(cells, tags=tags),
-        "",
-        "### The paper's effects (default reading)",
-        "",
-        table5_effects(cells),
-        "",
-        "## Table 5 with the declared two-parameter fit",
-        "",
-        f"Not the default: the same reading with d_F growing at `volume_loss.d_f_rate` times "
-        f"c_F's relative rate, {fitted}, both fitted on "
-        f"{', '.join(cal.TWO_PARAMETER_FIT_CELLS)} (constant f). The rate has no textual "
-        "basis (the paper applies 'this proportion' to c_F and d_F alike); it is offered as "
-        "a fit, with its own held-out score. Tags as above (F = its two fit cells).",
-        "",
-        table5_markdown(alt, alt_tags),
-        "",
-        table5_summary(alt, tags=alt_tags),
-        "",
-        table5_effects(alt),
-        "",
-        "## Appendix: stability (high C_w, P_mus,C = -A_mus)",
-        "",
-        stability_markdown(stab.analyse(_params_for("high_cw"))),
-        "",
-    ]
-    text = "\n".join(parts).replace("{wall}", f"{time.perf_counter() - start:.0f}")
+    if args.jobs < 1:
+        raise CliError(f"--jobs = {args.jobs} must be at least 1")
+    text = reproduction_report(args.jobs)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)

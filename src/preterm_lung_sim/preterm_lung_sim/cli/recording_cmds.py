@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .main import CliError
+from .errors import CliError
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:

@@ -16,11 +16,12 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
+from preterm_lung_sim.interface.scenario import Scenario
 from preterm_lung_sim.model import breath_loop as bl
 from preterm_lung_sim.model.params import ParameterError, PatientParams, params_from_mapping
-from preterm_lung_sim.model.patient import Patient, SolverError
+from preterm_lung_sim.model.patient import SolverError
+from preterm_lung_sim.runner.engine import BREATHS, Engine
+from preterm_lung_sim.runner.engine import run_batch as run_batch_of
 
 STATUSES = ("ok", "invalid", "solver_error", "error")
 
@@ -66,24 +67,9 @@ def _one_line(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
-def cpap_start_s(metrics: np.ndarray, params: PatientParams, triggered: bool) -> float:
-    """Start of the first breath run at the CPAP pressure after the trigger fired."""
-    if not triggered:
-        return math.nan
-    pao = metrics[:, bl.M_PAO]
-    after = np.nonzero(pao != pao[0])[0] if len(pao) else np.empty(0, dtype=int)
-    if len(after):
-        return float(metrics[after[0], bl.M_START])
-    # Fired at the last breath (its successor was never run), or CPAP equals the
-    # initial airway-opening pressure: the trigger time is the end of that breath.
-    hit = metrics[metrics[:, bl.M_FREC_EI] < params.interventions.cpap_trigger_f_rec]
-    row = hit[0] if len(hit) else metrics[-1]
-    return float(row[bl.M_START] + row[bl.M_DURATION])
-
-
 def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
                 ) -> dict[str, Any]:
-    """One virtual patient to failure or ``max_hours``; the outcome columns of its row."""
+    """One virtual patient on the one loop to failure or ``max_hours``; its outcome columns."""
     start = time.perf_counter()
     cpu_start = time.process_time()
     nan = math.nan
@@ -95,8 +81,7 @@ def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
     }
     try:
         params = params_from_mapping(sampled, base) if sampled else base
-        patient = Patient(params)
-        metrics = patient.run(max_hours)
+        outcome, metrics = run_batch_of(Scenario("cohort", params), max_hours=max_hours)
     except ParameterError as exc:
         row.update(status="invalid", message=_one_line(exc))
     except SolverError as exc:
@@ -104,12 +89,11 @@ def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
     except Exception as exc:  # noqa: BLE001 - one bad patient must not stop a cohort
         row.update(status="error", message=f"{type(exc).__name__}: {_one_line(exc)}")
     else:
-        ttf = patient.failure_time_s
+        ttf = outcome.ttf_s
         row.update(failed=ttf is not None, censored=ttf is None,
                    ttf_s=nan if ttf is None else ttf,
-                   observed_s=patient.t_s if ttf is None else ttf,
-                   breaths=len(metrics),
-                   cpap_start_s=cpap_start_s(metrics, params, patient.cpap_triggered))
+                   observed_s=outcome.simulated_s if ttf is None else ttf,
+                   breaths=len(metrics), cpap_start_s=outcome.cpap_start_s)
         if len(metrics):
             first = metrics[0]
             last = metrics[-1]
@@ -141,5 +125,5 @@ def run_batch(batch: Batch) -> dict[str, list[Any]]:
 def warm_up() -> float:
     """Load (or compile) the numba kernels in this process; return the seconds it took."""
     start = time.perf_counter()
-    Patient(PatientParams()).run_breaths(1)
+    Engine(Scenario("warm-up", PatientParams()), cut=BREATHS).step()
     return time.perf_counter() - start

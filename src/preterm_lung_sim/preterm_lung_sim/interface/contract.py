@@ -139,6 +139,13 @@ TOPIC_BY_NAME: dict[str, TopicSpec] = {t.name.lstrip("/"): t for t in TOPICS}
 STREAM_TOPICS: tuple[str, ...] = tuple(t.name for t in TOPICS if t.qos is STREAM_QOS)
 FLOAT_STREAMS: dict[str, str] = {t.name: t.sample_column for t in TOPICS if t.sample_column}
 COMMAND_TOPICS: tuple[str, ...] = tuple(t.name for t in TOPICS if t.qos is COMMAND_QOS)
+#: What a recording of the patient holds by default (the node's ``record_path``, the
+#: recorder node and ``simulate --record``), as root-namespace names, in this order:
+#: every output of publish_mode samples, the commands, the clock and the diagnostics.
+RECORDED_TOPICS: dict[str, str] = {
+    t.recorded_name: t.msg_type for t in TOPICS
+    if t.name not in ("breath_ack", "breath_waveform")
+    and (t.direction == "out" or t.qos is COMMAND_QOS)}
 STATE_FIELDS: tuple[str, ...] = SAMPLE_COLUMNS[2:]
 
 

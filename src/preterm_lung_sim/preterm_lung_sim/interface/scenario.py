@@ -30,18 +30,18 @@ an optional timeline of events.  It is named by
   dump of a running patient is a valid scenario for the CLI.
 
 Events take effect exactly at ``at_s`` (simulated seconds since the start):
-the node and :func:`run_batch` both stop integrating there, apply it, and go on.
+the one loop (:class:`preterm_lung_sim.runner.engine.Engine`, under the node,
+``simulate``, cohorts, trials and fits alike) stops integrating there, applies
+it, and goes on.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from preterm_lung_sim.model import scenarios as table5
 from preterm_lung_sim.model.params import (
@@ -52,7 +52,7 @@ from preterm_lung_sim.model.params import (
     params_from_mapping,
     read_yaml,
 )
-from preterm_lung_sim.model.patient import Patient, check_command
+from preterm_lung_sim.model.patient import check_command
 
 from .contract import PATIENT_PARAM_BY_NAME, is_standard
 
@@ -96,18 +96,6 @@ class Scenario:
     variant: str = "constant"
     node_parameters: dict[str, Any] = field(default_factory=dict)
     description: str = ""
-
-
-def apply_event(patient: Patient, event: Event) -> None:
-    """Apply one event to a patient now."""
-    if event.kind == "apnea_s":
-        patient.start_apnea(float(event.value))
-    elif event.kind == "set":
-        patient.update_parameters(dict(event.value))
-    elif event.kind == "larynx_resistance_cmh2o_s_l":
-        patient.set_larynx_resistance(float(event.value))
-    else:
-        patient.set_airway_opening_pressure(float(event.value))
 
 
 def _number(where: str, value: Any, lo: float, hi: float) -> float:
@@ -271,29 +259,3 @@ def _with_overrides(scen: Scenario, model: dict[str, Any], source: str) -> Scena
         raise ParameterError(f"{source}: {exc}") from None
     return Scenario(scen.name, params, scen.horizon_s, scen.events, scen.table5_row,
                     scen.variant, scen.node_parameters, scen.description)
-
-
-def run_batch(scenario: Scenario, max_hours: float | None = None,
-              progress: Callable[[float], None] | None = None) -> tuple[Patient, np.ndarray]:
-    """Run a scenario without ROS until failure or its horizon (or ``max_hours``).
-
-    Events are applied exactly at their time, as the node does.  Returns the
-    patient and every breath's metrics.
-    """
-    if max_hours is None:
-        max_hours = (scenario.horizon_s / 3600.0 if scenario.horizon_s else DEFAULT_HORIZON_H)
-    end_s = max_hours * 3600.0
-    patient = Patient(scenario.params)
-    parts: list[np.ndarray] = []
-    for event in scenario.events:
-        if event.at_s >= end_s or patient.failed:
-            break
-        if event.at_s > patient.t_s:
-            parts.append(patient.run(event.at_s / 3600.0, progress=progress))
-        if patient.failed:
-            break
-        apply_event(patient, event)
-    if not patient.failed:
-        parts.append(patient.run(max_hours, progress=progress))
-    metrics = np.concatenate(parts) if parts else np.empty((0, 0))
-    return patient, metrics

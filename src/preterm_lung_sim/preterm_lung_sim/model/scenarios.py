@@ -17,10 +17,7 @@ from .params import (
     PatientParams,
     load_params,
     params_from_mapping,
-    read_yaml,
-    ros_parameters,
 )
-from .patient import Patient
 
 VARIANTS = ("constant", "variable", "variable_apnea")
 
@@ -137,18 +134,6 @@ def scenario_params(
     return params_from_mapping(overrides, params) if overrides else params
 
 
-def scenario_from_file(path: str | Path) -> PatientParams:
-    """A user scenario YAML: a ROS 2 parameter file, optionally with ``preset: name``."""
-    mapping = ros_parameters(read_yaml(path), source=str(path))
-    preset = mapping.pop("preset", None)
-    mapping.pop("scenario", None)
-    base = preset_params(preset) if preset else None
-    try:
-        return params_from_mapping(mapping, base)
-    except ParameterError as exc:
-        raise ParameterError(f"{path}: {exc}") from None
-
-
 def resolve(name: str) -> tuple[str, Scenario | None]:
     """'s3' / 'S3' / '3' -> Table 5 row; anything else is taken as a path."""
     key = name.lower()
@@ -170,11 +155,3 @@ def resolve(name: str) -> tuple[str, Scenario | None]:
     raise ParameterError(
         f"unknown scenario '{name}': use s1..s14 (Table 5) or the path of a scenario YAML"
     )
-
-
-def run_to_failure(name: str, variant: str = "constant",
-                   overrides: dict[str, Any] | None = None, max_hours: float = 60.0) -> Patient:
-    """Run one Table 5 cell until failure or ``max_hours``; return the patient."""
-    patient = Patient(scenario_params(TABLE5[name], variant, overrides))
-    patient.run(max_hours)
-    return patient

@@ -17,6 +17,8 @@ import re
 from functools import cache
 from pathlib import Path
 
+from preterm_lung_sim.interface import contract as c
+
 SEPARATOR = "=" * 80
 
 CUSTOM_PACKAGE = "preterm_lung_msgs"
@@ -107,28 +109,11 @@ STANDARD_DEFINITIONS: dict[str, str] = {
     "diagnostic_msgs/msg/KeyValue": _KEY_VALUE,
 }
 
-RESPIRATORY_STATE = f"{CUSTOM_PACKAGE}/msg/RespiratoryState"
-BREATH_METRICS = f"{CUSTOM_PACKAGE}/msg/BreathMetrics"
-FLOAT64 = "std_msgs/msg/Float64"
-CLOCK = "rosgraph_msgs/msg/Clock"
-DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+#: Default topic -> type map of the patient (root namespace, fully qualified): the contract's.
+TOPIC_TYPES: dict[str, str] = dict(c.RECORDED_TOPICS)
 
-#: Default topic -> type map of the patient (root namespace, fully qualified).
-TOPIC_TYPES: dict[str, str] = {
-    "/state": RESPIRATORY_STATE,
-    "/breath": BREATH_METRICS,
-    "/alveolar_pressure": FLOAT64,
-    "/pleural_pressure": FLOAT64,
-    "/flow": FLOAT64,
-    "/volume": FLOAT64,
-    "/cpap_pressure": FLOAT64,
-    "/larynx_resistance": FLOAT64,
-    "/clock": CLOCK,
-    "/diagnostics": DIAGNOSTIC_ARRAY,
-}
-
-#: Command topics (latched: reliable, transient_local, depth 1).
-COMMAND_TOPICS: frozenset[str] = frozenset({"/cpap_pressure", "/larynx_resistance"})
+#: Command topics (latched: reliable, transient_local, depth 1), root-namespace names.
+COMMAND_TOPICS: frozenset[str] = frozenset("/" + name for name in c.COMMAND_TOPICS)
 
 _PRIMITIVES = frozenset(
     [

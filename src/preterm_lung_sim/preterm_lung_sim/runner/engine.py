@@ -239,8 +239,8 @@ class Engine:
         self.sinks: list[Sink] = list(sinks)
         self.cut = cut
         self.stop_on_failure = stop_on_failure
-        horizon = scenario.horizon_s if horizon_s is None else horizon_s
-        self.horizon_s: float = math.inf if horizon is None or horizon <= 0.0 else horizon
+        self.horizon_s = math.inf
+        self.set_horizon(horizon_s)
         self.params: PatientParams = scenario.params
         self.offset_s = 0.0
         self.history: list[Change] = []
@@ -340,7 +340,12 @@ class Engine:
         for sink in self.sinks:
             sink.applied(change, self)
 
-    def _apply_due(self) -> None:
+    def set_horizon(self, horizon_s: float | None) -> None:
+        """A new horizon (None: the scenario's; ``inf`` or <= 0: none)."""
+        horizon = self.scenario.horizon_s if horizon_s is None else horizon_s
+        self.horizon_s = math.inf if horizon is None or horizon <= 0.0 else horizon
+
+    def apply_due(self) -> None:
         """Queued commands, then the scenario events due now, once each."""
         while self._queue:
             self._apply_command(*self._queue.pop(0))
@@ -364,7 +369,7 @@ class Engine:
         :raises SolverError: the integrator could not advance (the run is over;
             :meth:`reset` starts again).
         """
-        self._apply_due()
+        self.apply_due()
         if self.done:
             return None
         patient, cut = self.patient, self.cut
@@ -386,7 +391,7 @@ class Engine:
                               f"({ttf / 3600.0:.3f} h) after {patient.breath_index} breaths")
         if self.horizon_reached and duration > TIME_EPS_S:
             self._note(OK, f"horizon reached at t = {patient.t_s:.1f} s")
-        self._apply_due()  # events at the step's end apply now (a sink may read them)
+        self.apply_due()  # events at the step's end apply now (a sink may read them)
         return step
 
     def _model_trigger(self, breaths: np.ndarray) -> None:
@@ -447,11 +452,16 @@ def run_scenario(scenario: Scenario, sinks: Sequence[Sink] = (), cut: Cut = BATC
     return Engine(scenario, sinks, cut, horizon_s=horizon_s).run(controller, progress)
 
 
-def breaths_of(scenario: Scenario, cut: Cut = BATCH, *, max_hours: float | None = None,
-               ) -> tuple[Outcome, np.ndarray]:
-    """The outcome and every breath's metrics (``bl.METRIC_NAMES`` columns)."""
+def run_batch(scenario: Scenario, max_hours: float | None = None,
+              progress: Callable[[float], None] | None = None, cut: Cut = BATCH,
+              ) -> tuple[Outcome, np.ndarray]:
+    """Run without ROS to failure or the horizon: the outcome and every breath's metrics.
+
+    Metrics columns: ``model.breath_loop.METRIC_NAMES``.  ``max_hours``
+    overrides the scenario's horizon (default 60 h when it has none).
+    """
     collector = BreathCollector()
-    outcome = run_scenario(scenario, [collector], cut, max_hours=max_hours)
+    outcome = run_scenario(scenario, [collector], cut, max_hours=max_hours, progress=progress)
     return outcome, collector.metrics
 
 

@@ -36,18 +36,18 @@ from typing import Any, Protocol
 import numpy as np
 
 from preterm_lung_sim.interface.contract import PATIENT_PARAM_BY_NAME, check_chunk_buffers
-from preterm_lung_sim.interface.scenario import Scenario, apply_event
+from preterm_lung_sim.interface.scenario import Scenario
 from preterm_lung_sim.model.params import ParameterError, params_from_mapping, to_flat_dict
 from preterm_lung_sim.model.patient import Patient, SolverError, check_command
 
-OK, WARN, ERROR = 0, 1, 2
+from .engine import ERROR, OK, WARN, Change, Cut, Engine, NullSink
+
 WARN_HOLD_S = 5.0  # a rejected command keeps the status at WARN this long (wall)
 MAX_LAG_S = 1.0  # further behind the wall deadline than this: re-anchor, do not burst
 IDLE_SLICE_S = 0.1  # paused / stopped: wake up at least this often
 SERVICE_TIMEOUT_S = 5.0
 DIAG_PERIOD_S = 1.0  # wall
 BREATH_STEP_MAX_S = 60.0  # breaths mode: one step never integrates more than this
-TIME_EPS_S = 1e-9
 
 
 class Sink(Protocol):
@@ -102,6 +102,7 @@ class Settings:
     breath_waveforms: bool = False
     publish_clock: bool = True
     start_paused: bool = False
+    breath_sync_start_timeout_s: float = 10.0
 
     @classmethod
     def from_values(cls, values: dict[str, Any]) -> Settings:
@@ -113,26 +114,50 @@ class Settings:
         return settings
 
 
+class _LoopEvents(NullSink):
+    """The engine's notices, turned into the runner's sink calls (log, records, status)."""
+
+    def __init__(self, runner: PatientRunner) -> None:
+        self.runner = runner
+
+    def applied(self, change: Change, engine: Engine) -> None:
+        runner = self.runner
+        if change.topic in runner.commands and change.source != "model":
+            runner.sink.command(change.topic, float(change.value),
+                                engine.offset_s + change.time_s)
+        if change.topic in runner.commands and change.value != change.old:
+            runner.sink.log(OK, f"{change.topic} = {change.value:g} from t = "
+                                f"{engine.offset_s + change.time_s:.2f} s (patient time "
+                                f"{change.time_s:.2f} s, {change.source})")
+            runner.publish_diagnostics()
+
+    def note(self, level: int, message: str) -> None:
+        if not message.startswith(("cpap_pressure =", "larynx_resistance =")):
+            self.runner.sink.log(level, message)
+
+
 class PatientRunner:
-    """The patient over time (see the module docstring)."""
+    """The patient over time, paced and in lockstep (see the module docstring).
+
+    The loop itself (events, commands, horizon, failure) is the
+    :class:`~.engine.Engine`; this class adds the wall clock, the lockstep
+    gate, requests from other threads, reset, pause and the diagnostics.
+    """
 
     def __init__(self, scenario: Scenario, settings: Settings, sink: Sink,
                  monotonic: Callable[[], float] = time.monotonic) -> None:
         self.scenario = scenario
-        self.params = scenario.params
         self.settings = settings
         self.sink = sink
         self._now = monotonic
-        self.patient = Patient(self.params)
+        self.engine = Engine(scenario, [_LoopEvents(self)], self._cut(),
+                             stop_on_failure=settings.stop_on_failure,
+                             horizon_s=self._horizon_s())
         self._lock = threading.Lock()
         self._pending_model: dict[str, Any] = {}
         self._actions: deque[Callable[[], None]] = deque()
         self._wake = threading.Event()
         self._stop_event = threading.Event()
-        self.commands = {"cpap_pressure": self.patient.p_ao_cmh2o,
-                         "larynx_resistance": self.patient.larynx_resistance_cmh2o_s_l}
-        self.command_history: list[dict[str, Any]] = []
-        self.offset_s = 0.0
         self._last_stamp_s = -math.inf
         self.paused = settings.start_paused
         self.halted: str | None = None
@@ -148,13 +173,48 @@ class PatientRunner:
         self.samples_published = 0
         self.breaths_published = 0
         self.commands_rejected = 0
-        self.events_applied = 0
-        self._next_event = 0
-        self._event_times = [e.at_s for e in scenario.events] + [math.inf]
         self._acked = -1
         self._sync_pending: int | None = None
         self._sync_deadline = 0.0
         self._sync_lost = False
+        self._gate_deadline: float | None = None  # lockstep start gate (breath 0)
+
+    # ------------------------------------------------------------ the loop's
+    @property
+    def patient(self) -> Patient:
+        return self.engine.patient
+
+    @property
+    def params(self) -> Any:
+        return self.engine.params
+
+    @property
+    def commands(self) -> dict[str, float]:
+        """The commands in force, by contract name."""
+        return self.engine.commands
+
+    @property
+    def command_history(self) -> list[dict[str, Any]]:
+        """Every applied change (published time), as the recordings store it."""
+        return [c.to_dict(self.engine.offset_s) for c in self.engine.history]
+
+    @property
+    def events_applied(self) -> int:
+        return self.engine.events_applied
+
+    @property
+    def offset_s(self) -> float:
+        return self.engine.offset_s
+
+    def _cut(self) -> Cut:
+        s = self.settings
+        if s.publish_mode == "breaths":
+            rate = s.publish_rate_hz if s.breath_waveforms else 0.0
+            return Cut(chunk_s=BREATH_STEP_MAX_S, sample_rate_hz=rate, max_breaths=1)
+        return Cut(chunk_s=s.chunk_s, sample_rate_hz=s.publish_rate_hz, max_breaths=None)
+
+    def _horizon_s(self) -> float | None:
+        return self.settings.horizon_h * 3600.0 if self.settings.horizon_h > 0.0 else None
 
     # ---------------------------------------------------------------- threads
     def post(self, action: Callable[[], None]) -> None:
@@ -199,13 +259,17 @@ class PatientRunner:
 
     # --------------------------------------------------------------- requests
     def command(self, name: str, value: float) -> None:
-        """A command arrived (any thread): validate once, apply at the next boundary."""
+        """A command message arrived (any thread): checked once, applied at the next step."""
         try:
             value = check_command(name, value)
         except ParameterError as exc:
             self.reject(name, exc)
             return
-        self.post(lambda: self._apply_command(name, value, "subscription"))
+        self.post(lambda: self._queue_command(name, value))
+
+    def _queue_command(self, name: str, value: float) -> None:
+        self.engine.command(name, value, "subscription")
+        self.engine.apply_due()  # now, also while paused: the next step starts with it
 
     def reject(self, name: str, exc: Exception) -> None:
         """An invalid command: WARN for a while; the last valid value stays."""
@@ -214,21 +278,6 @@ class PatientRunner:
         self._last_warning = (self._now(), reason)
         self.sink.log(WARN, reason)
         self.post(self.publish_diagnostics)
-
-    def _apply_command(self, name: str, value: float, source: str) -> None:
-        if name == "cpap_pressure":
-            self.patient.set_airway_opening_pressure(value)
-        else:
-            self.patient.set_larynx_resistance(value)
-        old = self.commands[name]
-        self.commands[name] = value
-        self.sink.command(name, value, self.sim_time_s)
-        if value != old:
-            self.command_history.append({"time_s": self.sim_time_s, "topic": name,
-                                         "value": value, "old": old, "source": source})
-            self.sink.log(OK, f"{name} = {value:g} from t = {self.sim_time_s:.2f} s "
-                              f"(patient time {self.patient.t_s:.2f} s)")
-            self.publish_diagnostics()
 
     def ack(self, index: int) -> None:
         """A controller has handled breath ``index`` (any thread)."""
@@ -250,6 +299,10 @@ class PatientRunner:
                 self._reanchor = True
             if values.get("breath_sync") is False:
                 self._sync_pending = None
+            self.engine.cut = self._cut()
+            self.engine.stop_on_failure = self.settings.stop_on_failure
+            if "horizon_h" in values:
+                self.engine.set_horizon(self._horizon_s())
         self.post(apply)
 
     def stage_model_parameters(self, values: dict[str, Any]) -> None:
@@ -265,19 +318,18 @@ class PatientRunner:
         """Back to the initial conditions; published time keeps increasing (sim thread)."""
         with self._lock:
             pending, self._pending_model = self._pending_model, {}
-        if pending:
-            self.params = params_from_mapping({**to_flat_dict(self.params), **pending})
+        params = params_from_mapping({**to_flat_dict(self.params), **pending}) if pending \
+            else self.params
+        offset = self.offset_s
         if math.isfinite(self._last_stamp_s):
-            self.offset_s = max(self.sim_time_s, self._last_stamp_s) \
+            offset = max(self.sim_time_s, self._last_stamp_s) \
                 + 1.0 / self.settings.publish_rate_hz
-        self.patient = Patient(self.params)
-        self.patient.set_airway_opening_pressure(self.commands["cpap_pressure"])
-        self.patient.set_larynx_resistance(self.commands["larynx_resistance"])
+        self.engine.reset(params, offset)
         self.halted = None
         self._reanchor = True
         self._acked = -1
         self._sync_pending = None
-        self._next_event = 0
+        self._gate_deadline = None
         message = (f"patient reset; simulated time continues at {self.offset_s:.3f} s "
                    "(breath_index restarts at 0)")
         self.sink.log(OK, message)
@@ -301,24 +353,21 @@ class PatientRunner:
     @property
     def sim_time_s(self) -> float:
         """Simulated time as published (monotonic across resets)."""
-        return self.offset_s + self.patient.t_s
+        return self.engine.sim_time_s
 
     @property
     def horizon_s(self) -> float | None:
-        if self.settings.horizon_h > 0.0:
-            return self.settings.horizon_h * 3600.0
-        return self.scenario.horizon_s
+        h = self.engine.horizon_s
+        return h if math.isfinite(h) else None
 
     @property
     def horizon_reached(self) -> bool:
-        h = self.horizon_s
-        return h is not None and self.patient.t_s >= h - TIME_EPS_S
+        return self.engine.horizon_reached
 
     @property
     def integrating(self) -> bool:
         """True unless paused, halted, stopped at failure or at the horizon."""
-        stopped = self.settings.stop_on_failure and self.patient.failed
-        return not (self.paused or self.halted or stopped or self.horizon_reached)
+        return not (self.paused or self.halted or self.engine.done)
 
     def status(self) -> tuple[int, str]:
         """Level and message."""
@@ -334,6 +383,8 @@ class PatientRunner:
             return WARN, warning[1]
         if self.horizon_reached:
             return OK, f"horizon reached at {self.patient.t_s:.1f} s"
+        if self._gate_deadline is not None and not self.paused:
+            return OK, "lockstep: waiting for the breath_ack peer before breath 0"
         return OK, "paused" if self.paused else "running"
 
     def report(self) -> DiagnosticReport:
@@ -343,24 +394,18 @@ class PatientRunner:
         rtf = (sim - self._diag_sim) / max(now - self._diag_wall, 1e-9)
         self._diag_wall, self._diag_sim = now, sim
         level, message = self.status()
-        ttf = self.patient.failure_time_s
         s = self.settings
         values = {
-            "sim_time_s": f"{sim:.6f}", "patient_time_s": f"{self.patient.t_s:.6f}",
-            "breath_index": str(self.patient.breath_index), "failed": str(self.patient.failed),
-            "ttf_s": "" if ttf is None else f"{ttf:.3f}", "paused": str(self.paused),
-            "cpap_pressure_cmh2o": f"{self.commands['cpap_pressure']:g}",
-            "larynx_resistance_cmh2o_s_l": f"{self.commands['larynx_resistance']:g}",
+            **self.engine.values(), "paused": str(self.paused),
             "real_time_factor_setting": f"{s.real_time_factor:g}",
             "achieved_real_time_factor": f"{rtf:.1f}",
             "samples_published": str(self.samples_published),
             "breaths_published": str(self.breaths_published),
             "commands_rejected": str(self.commands_rejected),
-            "events_applied": str(self.events_applied),
             "publish_mode": s.publish_mode,
-            "scenario": self.scenario.name,
             "breath_sync": ("off" if not s.breath_sync else
-                            "lost (no breath_ack)" if self._sync_lost else "on"),
+                            "lost (no breath_ack)" if self._sync_lost else
+                            "waiting for peer" if self._gate_deadline is not None else "on"),
             "breath_ack_publishers": str(self.sink.ack_peers()),
         }
         return DiagnosticReport(level, message, sim, values)
@@ -382,68 +427,21 @@ class PatientRunner:
         self._clock_wall = now
         return True
 
-    def _apply_due_events(self) -> None:
-        if self._event_times[self._next_event] > self.patient.t_s + TIME_EPS_S:
-            return  # the common case: nothing due
-        events = self.scenario.events
-        while self._next_event < len(events) \
-                and events[self._next_event].at_s <= self.patient.t_s + TIME_EPS_S:
-            event = events[self._next_event]
-            self._next_event += 1
-            try:
-                apply_event(self.patient, event)
-            except (ParameterError, SolverError) as exc:
-                self.sink.log(ERROR, f"event {event.describe()} failed: {exc}")
-                continue
-            self.events_applied += 1
-            self.command_history.append({"time_s": self.sim_time_s, "topic": "event",
-                                         "value": event.describe(), "source": "scenario"})
-            if event.kind == "larynx_resistance_cmh2o_s_l":
-                self.commands["larynx_resistance"] = float(event.value)
-            elif event.kind == "cpap_pressure_cmh2o":
-                self.commands["cpap_pressure"] = float(event.value)
-            self.sink.log(OK, f"scenario event {event.describe()}")
-
     def step(self) -> None:
-        """Integrate one step (a chunk, or a breath) and publish its output."""
-        patient, s = self.patient, self.settings
-        t = patient.t_s
-        # the next event or the horizon, whichever comes first (inf: none)
-        stop_s = min(self._event_times[self._next_event], self.horizon_s or math.inf)
-        if stop_s <= t + TIME_EPS_S:
-            self._apply_due_events()
-            stop_s = min(self._event_times[self._next_event], self.horizon_s or math.inf)
+        """One step of the loop (a chunk, or a breath) and its publication."""
+        patient = self.patient
         was_failed = patient.failed
-        breaths_mode = s.publish_mode == "breaths"
-        sample_period = 1.0 / s.publish_rate_hz if (not breaths_mode or s.breath_waveforms) \
-            else 0.0
-        duration = BREATH_STEP_MAX_S if breaths_mode else s.chunk_s
-        if t + duration > stop_s:  # end exactly at the event / the horizon
-            duration = max(stop_s - t, 0.0)
         try:
-            if duration > TIME_EPS_S:
-                chunk = self.patient.advance(duration, sample_period, s.stop_on_failure,
-                                             max_breaths=1 if breaths_mode else None)
-            else:
-                chunk = None
+            step = self.engine.step()
         except SolverError as exc:
             self.halted = f"solver error: {exc} (call reset)"
             self.sink.log(ERROR, self.halted)
             self.publish_diagnostics()
             return
-        if chunk is not None:
-            self._publish(chunk.samples, chunk.breaths, breaths_mode)
-        if patient.t_s + TIME_EPS_S < stop_s and not (patient.failed and not was_failed):
-            return  # the common case: nothing else happened in this step
-        self._apply_due_events()
-        if self.patient.failed and not was_failed:
-            ttf = self.patient.failure_time_s or 0.0
-            self.sink.log(ERROR, f"failure criterion reached: TTF = {ttf:.1f} s "
-                                 f"({ttf / 3600.0:.3f} h) after {self.patient.breath_index} "
-                                 "breaths")
-            self.publish_diagnostics()
-        if self.horizon_reached and duration > TIME_EPS_S:
-            self.sink.log(OK, f"horizon reached at t = {self.patient.t_s:.1f} s")
+        if step is None:
+            return
+        self._publish(step.samples, step.breaths, self.settings.publish_mode == "breaths")
+        if (patient.failed and not was_failed) or self.horizon_reached:
             self.publish_diagnostics()
 
     def _publish(self, samples: np.ndarray, breaths: np.ndarray, breaths_mode: bool) -> None:
@@ -467,6 +465,39 @@ class PatientRunner:
                 and self.sink.ack_peers() > 0:  # lockstep only with a controller there
             self._sync_pending = int(breaths[-1, 0])
             self._sync_deadline = self._now() + self.settings.breath_sync_timeout_s
+
+    def _start_gate(self) -> bool:
+        """True while lockstep holds breath 0 until the acknowledging peer is ready.
+
+        With ``breath_sync`` on, the first breath after start or reset waits until
+        the sink reports a ready peer (``ack_peers() > 0``: a breath_ack publisher
+        whose reader has matched ``breath``), at most ``breath_sync_start_timeout_s``
+        (wall); then it starts without, with a warning.  So every way of starting
+        patient and controller (together, in either order) gives the same run.
+        """
+        s = self.settings
+        if not s.breath_sync or self.patient.t_s > 0.0 or self.patient.breath_index > 0:
+            self._gate_deadline = None
+            return False
+        if self.sink.ack_peers() > 0:
+            if self._gate_deadline is not None:
+                self.sink.log(OK, "lockstep: breath_ack peer ready, starting at breath 0")
+            self._gate_deadline = None
+            return False
+        now = self._now()
+        if self._gate_deadline is None:
+            self._gate_deadline = now + s.breath_sync_start_timeout_s
+            self.sink.log(OK, "lockstep: holding breath 0 until a breath_ack peer is ready "
+                              f"(at most {s.breath_sync_start_timeout_s:g} s)")
+            self.publish_diagnostics()
+        if now >= self._gate_deadline:
+            self._gate_deadline = None
+            self.sink.log(WARN, f"lockstep: no breath_ack peer within "
+                                f"{s.breath_sync_start_timeout_s:g} s: starting breath 0 "
+                                "without it")
+            self._sync_lost = True
+            return False
+        return True
 
     def _sync_wait(self) -> bool:
         """True while lockstep holds the loop (waiting for a breath_ack)."""
@@ -499,13 +530,18 @@ class PatientRunner:
         return due
 
     def run_once(self) -> None:
-        """One iteration of the loop: requests, diagnostics, lockstep, pacing, a step."""
+        """One iteration: requests, diagnostics, lockstep, pacing, a step."""
         self.run_actions()
         if self._now() - self._diag_wall >= DIAG_PERIOD_S:
             self.publish_diagnostics()
         if not self.integrating:
             self._reanchor = True
             self._wake.wait(IDLE_SLICE_S)
+            return
+        if self._start_gate():
+            self._reanchor = True
+            self._wake.wait(min(IDLE_SLICE_S / 4, max(0.0, (self._gate_deadline or 0.0)
+                                                      - self._now())))
             return
         if self._sync_wait():
             self._wake.wait(min(IDLE_SLICE_S, max(0.0, self._sync_deadline - self._now())))

@@ -39,6 +39,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from preterm_lung_sim.interface.scenario import load_scenario
+from preterm_lung_sim.runner.engine import run_scenario
+
 PACKAGE = "preterm_lung_sim"
 PROGRESS_PERIOD_S = 2.0
 START_TIMEOUT_S = 120.0
@@ -216,14 +219,8 @@ def stop(proc: subprocess.Popen, timeout: float = 15.0) -> int | None:
 
 def reference_ttf_s(trigger: float) -> float | None:
     """In-process batch result of the same scenario (high C_w + CPAP trigger)."""
-    from preterm_lung_sim.model.patient import Patient
-    from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
-
-    params = scenario_params(TABLE5["s11"], "constant",
-                             {"interventions": {"cpap_trigger_f_rec": trigger}})
-    patient = Patient(params)
-    patient.run(max_hours=30.0)
-    return patient.failure_time_s
+    scenario = load_scenario("s11", {"interventions.cpap_trigger_f_rec": trigger})
+    return run_scenario(scenario, max_hours=30.0).ttf_s
 
 
 def make_plots(bag: Path) -> list[Path]:

@@ -23,8 +23,12 @@ from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-from .params import ParameterError, check_value
-from .scenarios import TABLE5, VARIANTS, run_to_failure
+from scipy.optimize import brentq, minimize
+
+from preterm_lung_sim.model.params import ParameterError, PatientParams, check_value
+from preterm_lung_sim.model.scenarios import TABLE5, VARIANTS
+
+from .table5 import run_cell
 
 Cell = tuple[str, str]  # (simulation "s3", variant "constant")
 
@@ -114,7 +118,6 @@ def two_parameter_overrides() -> dict[str, Any]:
 
 def describe_default() -> str:
     """One line: the default reading's options and its fitted parameter."""
-    from .params import PatientParams
 
     vl, lung = PatientParams().volume_loss, PatientParams().lung
     return (f"rule {vl.rule}, drive {vl.drive}, open fraction {vl.open_fraction}, gamma update "
@@ -183,9 +186,7 @@ def time_to_failure_hours(scenario: str, variant: str = "constant",
                           overrides: dict[str, Any] | None = None,
                           max_hours: float = 60.0) -> float | None:
     """TTF of one Table 5 cell (None if no failure within ``max_hours``)."""
-    patient = run_to_failure(scenario, variant, overrides, max_hours)
-    ttf_s = patient.failure_time_s
-    return None if ttf_s is None else ttf_s / 3600.0
+    return run_cell(scenario, variant, overrides, max_hours).ttf_hours
 
 
 def _run_cell(args: tuple[Cell, dict[str, Any], float]) -> float | None:
@@ -456,7 +457,6 @@ def _interpolated_fold_fit(
     import itertools
 
     import numpy as np
-    from scipy.optimize import brentq, minimize
 
     centre = dict(start or {})
     missing = [n for n in free if n not in centre]
