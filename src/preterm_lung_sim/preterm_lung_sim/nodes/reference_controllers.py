@@ -13,12 +13,12 @@ executable             node name              behaviour
                                               ``trigger_frec`` (0.9)
 ``pi_controller``      ``pi_controller``      **beyond the paper**: bounded, slew-limited PI
                                               on F_rec,EI
-                                              (:class:`~preterm_lung_sim.trial.policies.PiPolicy`)
+                                              (:class:`~preterm_lung_sim.control.policies.PiPolicy`)
 =====================  =====================  ==============================================
 
 Parameters are the policy's (``ros2 param list``); values outside their range
 stop the node at start with exit code 2 and one line naming the parameter.
-The decision logic lives in :mod:`preterm_lung_sim.trial.policies` (no ROS).
+The decision logic lives in :mod:`preterm_lung_sim.control.policies` (no ROS).
 """
 
 from __future__ import annotations
@@ -29,13 +29,14 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 
 from preterm_lung_msgs.msg import BreathMetrics
-from preterm_lung_sim.trial.policies import POLICIES, PolicyParameterError, make_policy
+from preterm_lung_sim.control.policies import POLICIES, make_policy
+from preterm_lung_sim.control.protocol import PolicyParameterError
 
 from .lockstep import LockstepController, run_controller
 
 
 class PolicyController(LockstepController):
-    """A :class:`~preterm_lung_sim.trial.policies.Policy` as a lockstep node."""
+    """A :class:`~preterm_lung_sim.control.protocol.Policy` as a lockstep node."""
 
     def __init__(self, policy_name: str, **kwargs: Any) -> None:
         super().__init__(f"{policy_name}_controller", **kwargs)

@@ -1,0 +1,162 @@
+"""A controller closed around the one simulation loop, in process (no ROS).
+
+:func:`run_policy` builds a :class:`~preterm_lung_sim.runner.engine.Engine`
+with one breath per step and calls the controller at the end of every
+breath; what it returns applies from that breath's end (``Engine.run``), as
+the lockstep trial over DDS does.  ``observation="device"`` adds 100 Hz
+samples to each step and hands the controller what
+:class:`~preterm_lung_sim.sensors.Device` measures instead of the model's
+breath fields.  Nothing here advances a patient itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from preterm_lung_sim.interface.scenario import Scenario
+from preterm_lung_sim.model import breath_loop as bl
+from preterm_lung_sim.model.patient import SAMPLE_COLUMNS
+from preterm_lung_sim.runner.engine import (
+    BREATHS,
+    CPAP,
+    LARYNX,
+    BreathCollector,
+    Cut,
+    Engine,
+    NullSink,
+    Outcome,
+    Sink,
+    Step,
+)
+from preterm_lung_sim.sensors import Device, SensorConfig
+
+from .protocol import OBSERVATION_MODES, Context, PolicyParameterError, as_command
+
+#: Device mode: one breath per step, samples at the device's rate.
+SAMPLE_RATE_HZ = 100.0
+DEVICE_CUT = Cut(chunk_s=60.0, sample_rate_hz=SAMPLE_RATE_HZ, max_breaths=1)
+_BOOL = {"apnea", "failed"}
+_T, _PAO, _FLOW, _VOL = (SAMPLE_COLUMNS.index(c) for c in
+                         ("t_s", "p_ao_cmh2o", "flow_ml_s", "volume_ml"))
+
+
+def truth_observation(values: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``truth`` observation: the breath's fields with their types (node and loop alike)."""
+    out: dict[str, Any] = {}
+    for name in bl.METRIC_NAMES:
+        v = values[name]
+        out[name] = int(v) if name == "breath_index" else bool(v) if name in _BOOL else float(v)
+    return out
+
+
+@dataclass
+class LoopResult:
+    """What a closed-loop run gave."""
+
+    outcome: Outcome
+    commands: list[tuple[float, str, float]] = field(default_factory=list)  # (t_s, name, value)
+    breaths: np.ndarray = field(default_factory=lambda: np.empty((0, bl.N_MET)))
+    observations: list[dict[str, Any]] = field(default_factory=list)  # kept on request
+    device_truth: dict[str, float] = field(default_factory=dict)  # means over breaths
+
+    @property
+    def cpap_commands(self) -> list[tuple[float, float]]:
+        return [(t, v) for t, n, v in self.commands if n == CPAP]
+
+
+class _DeviceFeed:
+    """Samples since the last breath -> the device observation of each breath."""
+
+    def __init__(self, device: Device) -> None:
+        self.device = device
+        self.pending: list[np.ndarray] = []
+        self.leak_sum = 0.0
+        self.open_sum = 0.0
+        self.n = 0
+
+    def observe(self, step: Step, engine: Engine) -> dict[str, Any]:
+        if len(step.samples):
+            self.pending.append(step.samples)
+        rows = np.concatenate(self.pending) if len(self.pending) != 1 else self.pending[0]
+        self.pending = []
+        obs = self.device.observe(rows[:, _T], rows[:, _PAO], rows[:, _FLOW], rows[:, _VOL],
+                                  int(step.breaths[-1, bl.M_INDEX]), engine.commands[CPAP])
+        truth = self.device.truth
+        if truth:
+            self.leak_sum += truth["leak_l_min"]
+            self.open_sum += truth["mouth_open_fraction"]
+            self.n += 1
+        return obs
+
+    def keep(self, step: Step) -> None:
+        """A step without a completed breath: its samples belong to the next one."""
+        if len(step.samples):
+            self.pending.append(step.samples.copy())
+
+
+def run_policy(controller: Any, scenario: Scenario, observation: str = "truth", *,
+               seed: int = 0, sensor: SensorConfig | None = None,
+               horizon_s: float | None = None, sinks: Sequence[Sink] = (),
+               keep_observations: bool = False, infant: str = "") -> LoopResult:
+    """Close ``controller`` around ``scenario`` breath by breath (see the module docstring).
+
+    :param observation: ``truth`` (the model's breath fields) or ``device``.
+    :param seed: the infant's seed (device noise and leak episodes).
+    :param horizon_s: override the scenario's horizon.
+    """
+    if observation not in OBSERVATION_MODES:
+        raise PolicyParameterError(f"observation = {observation!r}: must be one of "
+                                   f"{', '.join(OBSERVATION_MODES)}")
+    collector = BreathCollector()
+    cut = DEVICE_CUT if observation == "device" else BREATHS
+    engine = Engine(scenario, [collector, *sinks], cut, horizon_s=horizon_s)
+    feed = _DeviceFeed(Device(sensor, seed, SAMPLE_RATE_HZ)) if observation == "device" \
+        else None
+    controller.reset(Context(observation=observation, cpap_cmh2o=engine.commands[CPAP],
+                             larynx_resistance_cmh2o_s_l=engine.commands[LARYNX],
+                             horizon_s=engine.horizon_s, seed=seed,
+                             infant=infant or scenario.name))
+    result = LoopResult(engine.outcome())
+    observations = result.observations
+
+    def decide(step: Step, eng: Engine) -> dict[str, float] | None:
+        if feed is not None:
+            obs = feed.observe(step, eng)
+        else:
+            obs = truth_observation(dict(zip(bl.METRIC_NAMES, step.breaths[-1].tolist(),
+                                             strict=True)))
+        if keep_observations:
+            observations.append(obs)
+        command = as_command(controller.decide(obs))
+        if command is None:
+            return None
+        out = command.as_engine()
+        for name, value in out.items():
+            if name != "stop":
+                result.commands.append((eng.t_s, name, value))
+        return out
+
+    class _Keep(NullSink):
+        def step(self, step: Step, engine: Engine) -> None:
+            if feed is not None and not len(step.breaths):
+                feed.keep(step)
+
+    engine.sinks.append(_Keep())
+    result.outcome = engine.run(decide)
+    result.breaths = collector.metrics
+    if feed is not None and feed.n:
+        result.device_truth = {"leak_l_min_mean": feed.leak_sum / feed.n,
+                               "mouth_open_fraction": feed.open_sum / feed.n}
+    return result
+
+
+def ttf_s(result: LoopResult) -> float | None:
+    """Time to failure of a loop run (None: censored)."""
+    return result.outcome.ttf_s if result.outcome.failed else None
+
+
+__all__ = ["DEVICE_CUT", "LoopResult", "run_policy", "truth_observation", "ttf_s"]
