@@ -122,10 +122,7 @@ def test_launch_files_installed_and_use_contract_names() -> None:
     assert files == ["beds.launch.py", "patient.launch.py", "patient_with_controller.launch.py"]
     for p in src.glob("*.py"):
         compile(p.read_text(), str(p), "exec")
-    common = ast.literal_eval(re.search(r"PATIENT_ARGUMENTS = (\{.*?\n\})", (
-        src / "_common.py").read_text(), re.S).group(1))
-    for name in common:
-        assert name in c.PATIENT_PARAM_BY_NAME or name in ("namespace", "params_file"), name
+    # the launch arguments are derived from the contract: tests/test_launch.py
     installed = REPO / "ros2_ws/install/preterm_lung_sim/share/preterm_lung_sim/launch"
     if installed.is_dir():
         assert {p.name for p in installed.glob("*.launch.py")} == set(files)

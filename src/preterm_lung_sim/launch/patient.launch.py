@@ -1,19 +1,28 @@
-"""The patient alone:  ros2 launch preterm_lung_sim patient.launch.py preset:=high_cw"""
+"""The patient alone:  ros2 launch preterm_lung_sim patient.launch.py preset:=high_cw
 
+Arguments: ``namespace``, ``params_file`` and every node parameter of the
+patient (``ros2 launch preterm_lung_sim patient.launch.py --show-args``);
+checks and failure behaviour: ``_common.py`` and docs/ros.md "Launch files".
+"""
+
+import importlib.util
 import os
 import sys
 
 from launch import LaunchDescription
-from launch.actions import OpaqueFunction
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _common import PATIENT_ARGUMENTS, declare, patient_node  # noqa: E402
 
 
-def _nodes(context, *_args, **_kwargs):
-    values = {k: context.perform_substitution(v) for k, v in context.launch_configurations.items()}
-    return [patient_node(values, values.get("namespace", ""))]
+def _common():
+    """``_common.py`` beside this file, under a name no other package uses."""
+    name = "preterm_lung_sim_launch_common"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(
+            name, os.path.join(os.path.dirname(os.path.abspath(__file__)), "_common.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
 def generate_launch_description() -> LaunchDescription:
-    return LaunchDescription([*declare(PATIENT_ARGUMENTS), OpaqueFunction(function=_nodes)])
+    return _common().description("patient")

@@ -1,32 +1,30 @@
 """Patient + CPAP controller (lockstep by default):
 
     ros2 launch preterm_lung_sim patient_with_controller.launch.py scenario:=s13 trigger_frec:=0.95
+
+Arguments: ``namespace``, ``params_file`` and every node parameter of the
+patient and the controller (``breath_sync`` defaults to true here; ``--show-args``);
+checks and failure behaviour: ``_common.py`` and docs/ros.md "Launch files".
 """
 
+import importlib.util
 import os
 import sys
 
 from launch import LaunchDescription
-from launch.actions import OpaqueFunction
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _common import (  # noqa: E402
-    CONTROLLER_ARGUMENTS,
-    PATIENT_ARGUMENTS,
-    controller_node,
-    declare,
-    patient_node,
-)
-
-ARGUMENTS = {**PATIENT_ARGUMENTS, **CONTROLLER_ARGUMENTS,
-             "breath_sync": ("true", "lockstep with the controller's breath_ack")}
 
 
-def _nodes(context, *_args, **_kwargs):
-    values = {k: context.perform_substitution(v) for k, v in context.launch_configurations.items()}
-    ns = values.get("namespace", "")
-    return [patient_node(values, ns), controller_node(values, ns)]
+def _common():
+    """``_common.py`` beside this file, under a name no other package uses."""
+    name = "preterm_lung_sim_launch_common"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(
+            name, os.path.join(os.path.dirname(os.path.abspath(__file__)), "_common.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
 def generate_launch_description() -> LaunchDescription:
-    return LaunchDescription([*declare(ARGUMENTS), OpaqueFunction(function=_nodes)])
+    return _common().description("patient_with_controller")
