@@ -100,6 +100,23 @@ else
     echo "$HASH" > "$STAMP"
 fi
 
+# ---------------------------------------------------------------- browser
+# The bedside view's tests (tests/test_monitor_browser.py) drive Debian's chromium
+# with Playwright for Python (requirements-dev.txt; launched with
+# executable_path=/usr/bin/chromium: never `playwright install`, which downloads
+# a browser build of its own).
+if [[ ! -x /usr/bin/chromium ]]; then
+    SUDO=""
+    [[ "$(id -u)" == 0 ]] || SUDO="$(command -v sudo || true)"
+    if command -v apt-get >/dev/null && { [[ "$(id -u)" == 0 ]] || [[ -n "$SUDO" ]]; }; then
+        log "installing Debian's chromium (browser tests of the monitor)"
+        $SUDO apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq chromium >&2
+    else
+        log "warning: /usr/bin/chromium missing and no apt-get as root: the monitor's browser tests will fail"
+    fi
+fi
+
 # ---------------------------------------------------------------- colcon
 # shellcheck disable=SC1091
 source "$VENV/bin/activate"

@@ -43,6 +43,7 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test", "tests"]),
+    package_data={package_name: ["monitor/static/*"]},  # the bedside page (HTML/JS/CSS)
     data_files=data_files,
     install_requires=["setuptools"],
     zip_safe=True,
@@ -56,6 +57,7 @@ setup(
             "cpap_controller_node = preterm_lung_sim.nodes.cpap_controller_node:main",
             "recorder_node = preterm_lung_sim.nodes.recorder_node:main",
             "replay_node = preterm_lung_sim.nodes.replay_node:main",
+            "monitor_node = preterm_lung_sim.cli.monitor_cmds:node_main",
             "preterm-lung = preterm_lung_sim.cli.main:main",
             "trial = preterm_lung_sim.cli.trial_cmds:main",
             "none_controller = preterm_lung_sim.nodes.reference_controllers:none_main",

@@ -31,7 +31,7 @@ class FoxgloveRelay:
         self.server = foxglove.start_server(
             name="preterm-lung-sim monitor", host=host, port=port, context=self.context,
             capabilities=[foxglove.Capability.Time])
-        self.port = int(self.server.port())
+        self.port = int(self.server.port)
         self.host = host
         self.channels: dict[str, Any] = {}
         self._lock = threading.Lock()

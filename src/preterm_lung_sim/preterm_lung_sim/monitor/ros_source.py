@@ -44,8 +44,14 @@ from .view import WAVE_FIELDS, BedState, bed_key, layout, resolve
 PAUSE_SERVICE, RESET_SERVICE = "pause", "reset"
 DISCOVERY_S = 1.0
 SERVICE_TIMEOUT_S = 5.0
-#: Topics the page needs; with Foxglove every output and command topic is relayed.
-PAGE_TOPICS = ("state", "breath", "breath_waveform", "clock", *c.COMMAND_TOPICS)
+#: Topics the page needs (simulated time comes with every one of them), and with
+#: ``clock`` and ``/diagnostics`` the ones relayed to Foxglove.  The Float64 streams are
+#: not subscribed: ``state`` carries the same values in the same sample (four more
+#: 100 Hz streams, or the clock's up to 500 messages per wall second, would cost the
+#: monitor -- not the patient -- several times the callbacks; at 10x real time on a
+#: loaded machine rclpy then drops samples).
+PAGE_TOPICS = ("state", "breath", "breath_waveform", *c.COMMAND_TOPICS)
+FOXGLOVE_TOPICS = (*PAGE_TOPICS, "clock")
 _TYPES = {c.RESPIRATORY_STATE: RespiratoryState, c.BREATH_METRICS: BreathMetrics,
           c.BREATH_WAVEFORM: BreathWaveform, c.FLOAT64: Float64, c.DIAGNOSTIC_ARRAY:
           DiagnosticArray}
@@ -167,9 +173,7 @@ class LiveSource:
     def _add_bed(self, namespace: str) -> None:
         ns = bed_key(namespace)
         bed = _Bed(BedState(ns))
-        names = set(PAGE_TOPICS)
-        if self.relay is not None:
-            names |= {t.name for t in c.TOPICS if t.direction == "out" or t.qos is c.COMMAND_QOS}
+        names = set(FOXGLOVE_TOPICS if self.relay is not None else PAGE_TOPICS)
         for spec in c.TOPICS:
             if spec.name not in names or spec.name == "/diagnostics":
                 continue

@@ -159,13 +159,15 @@ class MonitorServer:
 
     def process_request(self, connection: ServerConnection, request: Request) -> Response | None:
         """Host check, static files, and the WebSocket's Origin check."""
-        host = request.headers.get("Host", "")
+        hosts = request.headers.get_all("Host")
+        host = hosts[0] if len(hosts) == 1 else ""
         if host not in self.allowed_hosts and not self.wildcard:
             self.log("host", f"refused a request for Host {host[:80]!r} (not this server)")
             return self._response(403, b"wrong Host\n", "text/plain")
         path = request.path.split("?", 1)[0]
         if path == "/ws":
-            origin = request.headers.get("Origin")
+            origins = request.headers.get_all("Origin")
+            origin = origins[0] if len(origins) == 1 else (None if not origins else "(several)")
             if origin is not None and origin != f"http://{host}":  # same origin only
                 self.log("origin", f"refused a WebSocket from origin {origin[:80]!r}")
                 return self._response(403, b"origin not allowed\n", "text/plain")

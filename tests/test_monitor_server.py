@@ -1,0 +1,380 @@
+"""The bedside view without ROS and without a browser: the view model, the server's
+refusals and limits, the bag view against ``analyze``, the command line's errors.
+
+The page server runs in a thread of the test process with a fake ward (one bed fed
+synthetic samples); a ``websockets`` client plays the page.  The browser and the
+live patient are in tests/test_monitor_browser.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import http.client
+import json
+import subprocess
+import threading
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import REPO, VENV_PY
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+
+from preterm_lung_sim.interface import contract as c
+from preterm_lung_sim.monitor import view as v
+from preterm_lung_sim.monitor.server import INPUT_RATE_PER_S, MAX_MESSAGE_BYTES, Log, MonitorServer
+
+TOKEN = "test-token-123"
+RANGES = {"cpap": c.topic("cpap_pressure").value_range, "larynx":
+          c.topic("larynx_resistance").value_range}
+
+
+# ----------------------------------------------------------------- view model
+def test_thin_bounds_and_keeps_the_last_sample() -> None:
+    rows = np.arange(1000, dtype=float).reshape(-1, 1)
+    out = v.thin(rows, 80)
+    assert len(out) <= 80 and out[-1, 0] == 999.0
+    assert np.all(np.diff(out[:, 0]) > 0)
+    assert len(v.thin(rows[:50], 80)) == 50
+
+
+def test_frec_alarm_levels_are_the_papers_triggers() -> None:
+    assert v.FREC_LEVELS == (0.97, 0.95, 0.9)
+    assert v.frec_alarm(0.99) is None
+    assert v.frec_alarm(0.96).level == "low"     # type: ignore[union-attr]
+    assert v.frec_alarm(0.94).level == "medium"  # type: ignore[union-attr]
+    hit = v.frec_alarm(0.5)
+    assert hit is not None and hit.level == "high" and "< 0.9" in hit.text
+
+
+def test_wave_fields_are_state_fields() -> None:
+    assert set(v.WAVE_FIELDS) <= set(c.STATE_FIELDS)
+
+
+class FakeWall:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _rows(t0: float, n: int, rate_hz: float = 100.0) -> np.ndarray:
+    t = t0 + np.arange(n) / rate_hz
+    return np.column_stack([t, *(np.sin(t + k) for k in range(len(v.WAVE_FIELDS)))])
+
+
+def test_alarms_missing_stalled_lockstep_paused_failure() -> None:
+    wall = FakeWall()
+    bed = v.BedState("/bed1", wall=wall)
+    assert bed.alarms(wall()) == []
+    wall.t += v.MISSING_S + 0.1
+    assert [a.id for a in bed.alarms(wall())] == ["missing"]
+    bed.add_samples(_rows(0.0, 10))
+    bed.add_diagnostics(0, "running", {"sim_time_s": "0.09", "paused": "False",
+                                       "breath_sync": "off"})
+    assert bed.alarms(wall()) == []
+    wall.t += v.STALL_S + 0.1
+    bed.add_diagnostics(0, "running", {"sim_time_s": "0.09", "paused": "False",
+                                       "breath_sync": "off"})
+    assert [a.id for a in bed.alarms(wall())] == ["stalled"]
+    bed.add_diagnostics(0, "running", {"sim_time_s": "0.09", "paused": "False",
+                                       "breath_sync": "on"})
+    assert [a.id for a in bed.alarms(wall())] == ["lockstep_waiting"]
+    bed.add_diagnostics(0, "paused", {"sim_time_s": "0.09", "paused": "True"})
+    assert [a.id for a in bed.alarms(wall())] == ["paused"]
+    bed.add_breath({"f_rec_ei": 0.05, "apnea": True, "failed": True}, 1.0)
+    ids = [a.id for a in bed.alarms(wall())]
+    assert {"failure", "apnea", "frec_0.9", "paused"} <= set(ids)
+    wall.t += v.MISSING_S + 1
+    assert "missing" in [a.id for a in bed.alarms(wall())]
+
+
+def test_memory_is_flat_over_an_hour_of_simulated_time() -> None:
+    """An hour at 100 Hz and a breath per second, read one frame per 4 s of simulated
+    time (25x real time): the window and the trend stay bounded."""
+    wall = FakeWall()
+    bed = v.BedState("/", wall=wall)
+    sizes = []
+    for k in range(900):
+        t0 = k * 4.0
+        bed.add_samples(_rows(t0, 400))
+        for b in range(4):
+            bed.add_breath({"f_rec_ei": 0.99, "eelv_ml": 25.0, "tidal_volume_ml": 6.0,
+                            "p_ao_cmh2o": 0.0}, t0 + b + 1)
+        wall.t += 0.04
+        frame = bed.frame(80)
+        assert len(frame["samples"]["t"]) <= 80
+        sizes.append((bed.window_rows(), len(bed.trend.points)))
+    assert bed.sim_time_s == pytest.approx(3600.0)
+    window = [s[0] for s in sizes]
+    assert max(window[100:]) == max(window[-100:]) <= 20 * 80
+    assert len(bed.trend.points) <= v.TREND_MAX and bed.trend.stride == 1  # 3600 < 4096
+    trend = v.Trend(max_points=100)
+    for i in range(10_000):
+        trend.add([i])
+    assert len(trend.points) <= 100 and trend.stride >= 64
+
+
+# -------------------------------------------------------------- server harness
+class FakeWard:
+    """A live Source with one bed and a record of the controls it was asked for."""
+
+    mode = "live"
+
+    def __init__(self) -> None:
+        self.bed = v.BedState("/")
+        self.calls: list[tuple[str, str, float | None]] = []
+        self._t = 0.0
+
+    def hello(self) -> dict[str, Any]:
+        return {"mode": "live", "beds": ["/"], "layout": v.layout()}
+
+    def snapshot(self, max_points: int) -> dict[str, Any]:
+        return {"beds": {"/": self.bed.snapshot(max_points)}}
+
+    def frame(self, max_points: int) -> dict[str, Any] | None:
+        self.bed.add_samples(_rows(self._t, 4))
+        self._t += 0.04
+        return {"beds": {"/": self.bed.frame(max_points)}}
+
+    def seek(self, t_s: float) -> dict[str, Any]:
+        raise ValueError
+
+    def control(self, bed: str, action: str, value: float | None) -> tuple[bool, str]:
+        self.calls.append((bed, action, value))
+        return True, f"{action} done"
+
+
+class ServerThread:
+    def __init__(self, controls: bool = True) -> None:
+        self.ward = FakeWard()
+        self.lines: list[str] = []
+        self.server = MonitorServer(self.ward, controls=controls, token=TOKEN if controls else None,
+                                    ranges=RANGES, log=Log(self.lines.append, every_s=0.0))
+        self._ready = threading.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+        assert self._ready.wait(10)
+
+    def _run(self) -> None:
+        async def main() -> None:
+            self._loop = asyncio.get_running_loop()
+            self._stop = asyncio.Event()
+            await self.server.run(self._stop, lambda url: self._ready.set())
+        asyncio.run(main())
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.server.port}"
+
+    @property
+    def ws(self) -> str:
+        return f"ws://127.0.0.1:{self.server.port}/ws"
+
+    def close(self) -> None:
+        assert self._loop is not None and self._stop is not None
+        self._loop.call_soon_threadsafe(self._stop.set)
+        self.thread.join(10)
+
+
+@pytest.fixture
+def srv() -> Iterator[ServerThread]:
+    s = ServerThread()
+    yield s
+    s.close()
+
+
+async def _until(ws: Any, kind: str, timeout: float = 5.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while True:
+        msg = json.loads(await asyncio.wait_for(ws.recv(), deadline - time.monotonic()))
+        if msg["type"] == kind:
+            return msg
+
+
+def run(coro: Any) -> Any:
+    return asyncio.run(coro)
+
+
+# ------------------------------------------------------------------- server
+def test_page_and_assets_are_served_with_a_strict_policy(srv: ServerThread) -> None:
+    with urllib.request.urlopen(srv.url + "/") as resp:
+        body = resp.read().decode()
+        assert resp.status == 200 and "/static/monitor.js" in body
+        assert "default-src 'self'" in resp.headers["Content-Security-Policy"]
+        assert resp.headers["Referrer-Policy"] == "no-referrer"
+    with urllib.request.urlopen(srv.url + "/static/monitor.js") as resp:
+        assert resp.headers["Content-Type"].startswith("text/javascript")
+    for path in ("/static/../server.py", "/etc/passwd", "/static/nothing.js"):
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(srv.url + path)
+        assert err.value.code == 404
+
+
+def test_other_origin_and_other_host_are_refused(srv: ServerThread) -> None:
+    async def go() -> None:
+        with pytest.raises(InvalidStatus) as err:
+            async with connect(srv.ws, origin="http://evil.example"):  # type: ignore[arg-type]
+                pass
+        assert err.value.response.status_code == 403
+        conn = http.client.HTTPConnection("127.0.0.1", srv.server.port, timeout=5)
+        conn.request("GET", "/", headers={"Host": "rebind.example:80"})  # DNS rebinding
+        assert conn.getresponse().status == 403
+        conn.close()
+        # the page's own origin is accepted
+        async with connect(srv.ws, origin=srv.url) as ws:  # type: ignore[arg-type]
+            hello = await _until(ws, "hello")
+            assert hello["beds"] == ["/"] and hello["controls"] is True
+            frame = await _until(ws, "frame")
+            assert frame["beds"]["/"]["samples"]["t"]
+    run(go())
+    assert any("refused a WebSocket from origin 'http://evil.example'" in line
+               for line in srv.lines)
+    assert any("Host 'rebind.example:80'" in line for line in srv.lines)
+
+
+def test_controls_need_the_token(srv: ServerThread) -> None:
+    async def go() -> list[dict[str, Any]]:
+        replies = []
+        async with connect(srv.ws) as ws:
+            for msg in ({"action": "cpap", "value": 5.0},
+                        {"action": "cpap", "value": 5.0, "token": "guess"},
+                        {"action": "cpap", "value": 50.0, "token": TOKEN},
+                        {"action": "cpap", "value": "5", "token": TOKEN},
+                        {"action": "cpap", "value": 5.0, "token": TOKEN, "bed": "/other"},
+                        {"action": "rm -rf", "token": TOKEN},
+                        {"action": "cpap", "value": 5.0, "token": TOKEN},
+                        {"action": "pause", "token": TOKEN}):
+                await ws.send(json.dumps({"type": "control", "bed": "/", **msg}))
+                replies.append(await _until(ws, "control_reply"))
+        return replies
+
+    replies = run(go())
+    assert [r["ok"] for r in replies] == [False] * 6 + [True, True]
+    assert "token" in replies[0]["message"] and "token" in replies[1]["message"]
+    assert "outside the allowed range [0, 30]" in replies[2]["message"]
+    assert "must be a number" in replies[3]["message"]
+    assert "unknown bed" in replies[4]["message"] and "unknown action" in replies[5]["message"]
+    assert srv.ward.calls == [("/", "cpap", 5.0), ("/", "pause", None)]
+
+
+def test_controls_off_refuses_even_the_right_token() -> None:
+    s = ServerThread(controls=False)
+    try:
+        async def go() -> dict[str, Any]:
+            async with connect(s.ws) as ws:
+                hello = await _until(ws, "hello")
+                assert hello["controls"] is False
+                await ws.send(json.dumps({"type": "control", "bed": "/", "action": "reset",
+                                          "token": TOKEN}))
+                return await _until(ws, "control_reply")
+        reply = run(go())
+        assert not reply["ok"] and "controls are off" in reply["message"]
+        assert s.ward.calls == []
+    finally:
+        s.close()
+
+
+def test_bad_input_is_one_line_and_everything_stays_up(srv: ServerThread) -> None:
+    async def go() -> None:
+        async with connect(srv.ws) as ws:
+            await ws.send("{not json")
+            assert "malformed" in (await _until(ws, "error"))["error"]
+            await ws.send(json.dumps([1, 2]))
+            assert "malformed" in (await _until(ws, "error"))["error"]
+            await ws.send(b"\x00\x01")
+            assert "binary" in (await _until(ws, "error"))["error"]
+            await ws.send(json.dumps({"type": "launch"}))
+            assert "unknown type" in (await _until(ws, "error"))["error"]
+        # a flood: beyond the rate the rest is dropped, not queued, and logged once a burst
+        async with connect(srv.ws) as ws:
+            n = int(INPUT_RATE_PER_S * 6)
+            for i in range(n):
+                await ws.send(json.dumps({"type": "ping", "seq": i}))
+            await ws.send(json.dumps({"type": "ping", "seq": -1}))
+            pongs = 0
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline:
+                try:
+                    msg = json.loads(await asyncio.wait_for(ws.recv(), 0.5))
+                except TimeoutError:
+                    break
+                pongs += msg["type"] == "pong"
+            assert 0 < pongs < n
+        # an oversized message closes that connection with 1009; the server goes on
+        async with connect(srv.ws, max_size=None) as ws:
+            await _until(ws, "hello")
+            await ws.send("x" * (MAX_MESSAGE_BYTES + 1))
+            with pytest.raises(ConnectionClosed) as err:
+                for _ in range(1000):
+                    await asyncio.wait_for(ws.recv(), 5)
+            assert err.value.rcvd is not None and err.value.rcvd.code == 1009
+        async with connect(srv.ws) as ws:
+            assert (await _until(ws, "frame"))["beds"]["/"]["samples"]["t"]
+    run(go())
+    text = "\n".join(srv.lines)
+    assert "malformed message" in text and "dropping messages" in text
+    assert f"a message over {MAX_MESSAGE_BYTES} bytes" in text
+    assert all("\n" not in line for line in srv.lines)
+
+
+# ------------------------------------------------------------------ bag view
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("monitor") / "s3"
+    subprocess.run([str(VENV_PY), "-m", "preterm_lung_sim.cli.main", "simulate", "s3",
+                    "--record", str(path), "--max-hours", "0.4"], cwd=REPO, check=True,
+                   capture_output=True, timeout=240)
+    return path
+
+
+@pytest.mark.slow  # simulates and records 0.3 h (~10 s), analyses it twice
+def test_bag_view_is_analyze(bag: Path) -> None:
+    from preterm_lung_sim.monitor.bag import BagView
+
+    out = subprocess.run([str(VENV_PY), "-m", "preterm_lung_sim.cli.main", "analyze", str(bag),
+                          "--json"], cwd=REPO, check=True, capture_output=True, text=True,
+                         timeout=120)
+    expected = json.loads(out.stdout)
+    view = BagView(bag)
+    summary = view.summary()
+    assert summary["breaths"] == expected["breaths"] > 100
+    assert summary["ttf_hours"] == expected["ttf_hours"] is not None
+    start, end = view.span_s
+    window = view.window(end)
+    t = np.asarray(window["samples"]["t"])
+    assert len(t) > 1000 and t[-1] == pytest.approx(end) and t[0] >= end - v.WINDOW_S - 0.011
+    assert window["breath"]["breaths_so_far"] == expected["breaths"]
+    assert [a["id"] for a in window["status"]["alarms"]][:1] == ["failure"]
+    early = view.window(start + 30.0)
+    assert early["status"]["alarms"] == [] and early["breath"]["breaths_so_far"] < 40
+    # bounded memory: every 2nd, 4th, ... sample beyond the cap, the same span
+    small = BagView(bag, max_samples=10_000)
+    assert small.stride >= 8 and len(small.samples) <= 10_000
+    assert small.span_s[0] == pytest.approx(start) and small.span_s[1] == pytest.approx(
+        end, abs=small.stride * 0.01)
+
+
+# --------------------------------------------------------------- command line
+@pytest.mark.parametrize(("args", "words"), [
+    (["--bag", "/nonexistent/bag"], "no such bag"),
+    (["--bag", "x", "--controls"], "need a live patient"),
+    (["--namespace", "bad ns"], "not a ROS namespace"),
+    (["--host", "example.org"], "not an IP address"),
+    (["--port", "70000"], "outside [0, 65535]"),
+])
+def test_cli_errors_are_one_line(args: list[str], words: str) -> None:
+    out = subprocess.run([str(VENV_PY), "-m", "preterm_lung_sim.cli.main", "monitor", *args],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert words in lines[-1] and "Traceback" not in out.stderr, out.stderr
