@@ -251,6 +251,10 @@ PATIENT_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("breath_sync_timeout_s", "double", 1.0,
               "wall seconds to wait for an ack; then warn and run free until the next ack",
               0.001, 3600.0),
+    ParamSpec("breath_sync_start_timeout_s", "double", 10.0,
+              "lockstep: wall seconds breath 0 (after start or reset) waits for a ready "
+              "controller (its breath_ack publisher seen and its breath reader matched); "
+              "then it starts without and warns", 0.0, 3600.0),
     ParamSpec("horizon_h", "double", 0.0,
               "stop integrating at this simulated time (0 = the scenario's horizon, or none)",
               0.0, 10000.0),

@@ -194,13 +194,18 @@ class PatientNode(Node):
             logger.error(message)
 
     def ack_peers(self) -> int:
-        """Publishers of breath_ack; a positive count is reused for 0.5 s (a graph query
-        per breath is a measurable part of a lockstep round trip), a zero never."""
+        """Acknowledging peers that are ready: breath_ack publishers seen in the graph, at
+        most as many as readers matched to our ``breath`` writer (0 while none is: a
+        controller whose ack publisher is visible before its breath reader matched would
+        miss breath 0).  A positive count is reused for 0.5 s (a graph query per breath is
+        a measurable part of a lockstep round trip), a zero never."""
         now = time.monotonic()
         if self._ack_cache[0] > 0 and now - self._ack_cache[1] < 0.5:
             return self._ack_cache[0]
-        self._ack_cache = (self.count_publishers(self._ack_topic), now)
-        return self._ack_cache[0]
+        readers = self._pubs["breath"].get_subscription_count()
+        ready = min(self.count_publishers(self._ack_topic), readers) if readers else 0
+        self._ack_cache = (ready, now)
+        return ready
 
     # ------------------------------------------------------------------ threads
     def close(self) -> None:

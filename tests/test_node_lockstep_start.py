@@ -1,0 +1,121 @@
+"""Lockstep from breath 0, however the patient and the controller are started (issue 15).
+
+``breath`` is volatile: a controller whose reader matched after breath 0 was
+sent never sees it, and a patient in lockstep then waits for an ack that
+never comes.  With ``breath_sync`` the patient holds breath 0 until an
+acknowledging peer is ready -- its ``breath_ack`` publisher seen *and* a
+reader matched to ``breath`` (``PatientNode.ack_peers``) -- so twenty
+starts, both processes at the same instant in either order, at
+``real_time_factor:=0``, give the same breath table and TTF, without a
+timeout warning.
+
+The run is made sensitive to breath 0: the controller applies CPAP the first
+time F_rec,EI < 0.999, which is already at breath 0, and a 0.5 cmH2O CPAP
+from breath 1 or from breath 2 gives a different TTF (175 s / 174 s with
+``volume_loss.gain`` 1.0, a fast-failing variant of config/high_cw.yaml:
+~175 breaths a run).  The breath table is read from the patient's own
+recording, so no test subscriber can stand in for the controller's reader.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import ProcessGroup
+from test_node_support import start_node, write_params
+
+pytest.importorskip("rclpy")
+
+from preterm_lung_sim.model.params import params_from_mapping, to_flat_dict  # noqa: E402
+from preterm_lung_sim.model.patient import Patient  # noqa: E402
+from preterm_lung_sim.recording.bag_reader import open_bag  # noqa: E402
+
+STARTS = 20
+MODEL = {"chest_wall.d_w_cmh2o": 0.48, "breathing.a_mus_cmh2o": 1.85,
+         "upper_airway.r_u_m_cmh2o_s_l": 20.0, "upper_airway.k_u_cmh2o_s2_l2": 60.0,
+         "upper_airway.expiratory_r_u_m_cmh2o_s_l": 20.0, "volume_loss.gain": 1.0}
+CPAP_CMH2O = 0.5
+FIELDS = ("breath_index", "start_time_s", "duration_s", "tidal_volume_ml", "eelv_ml",
+          "f_rec_ei", "p_ao_cmh2o", "volume_loss_fraction", "failed")
+
+
+def in_process_ttf(cpap_from_breath: int) -> float:
+    patient = Patient(params_from_mapping(MODEL))
+    patient.run_breaths(cpap_from_breath)
+    patient.set_airway_opening_pressure(CPAP_CMH2O)
+    patient.run(max_hours=1.0)
+    assert patient.failed
+    return float(patient.failure_time_s or 0.0)
+
+
+def wait_for_text(path: Path, text: str, timeout_s: float, procs: list) -> str:
+    end = time.monotonic() + timeout_s
+    while True:
+        log = path.read_text(errors="replace") if path.exists() else ""
+        if text in log:
+            return log
+        for p in procs:
+            if p.poll() is not None:
+                raise AssertionError(f"a node exited ({p.returncode}) before {text!r}:\n{log}")
+        if time.monotonic() > end:
+            raise AssertionError(f"no {text!r} within {timeout_s:g} s:\n{log}")
+        time.sleep(0.05)
+
+
+def one_start(ros_env: dict[str, str], tmp_path: Path, i: int, params: Path,
+              patient_first: bool) -> tuple[list[tuple], float, str]:
+    """Patient + controller started back to back; the breath table of its recording."""
+    bag = tmp_path / f"run{i}"
+    plog, clog = tmp_path / f"patient{i}.log", tmp_path / f"controller{i}.log"
+    patient_args = ["--params-file", str(params), "-p", "real_time_factor:=0.0",
+                    "-p", "publish_mode:=breaths", "-p", "breath_sync:=true",
+                    "-p", "stop_on_failure:=true", "-p", f"record_path:={bag}"]
+    ctrl_args = ["-p", "trigger_frec:=0.999", "-p", f"cpap_cmh2o:={CPAP_CMH2O}"]
+    with ProcessGroup(env=ros_env) as pg:
+        starts = [("patient_node", patient_args, plog), ("cpap_controller_node", ctrl_args, clog)]
+        procs = [start_node(pg, exe, args, log=log)
+                 for exe, args, log in (starts if patient_first else starts[::-1])]
+        wait_for_text(plog, "failure criterion reached", 60.0, procs)
+    log = plog.read_text(errors="replace")
+    msgs = open_bag(bag).messages(["/breath"])
+    table = [tuple(getattr(m, f) for f in FIELDS) for _, _, m in msgs]
+    assert table and table[-1][-1], f"run {i}: the recording does not end with the failure"
+    return table, table[-1][1] + table[-1][2], log
+
+
+def test_twenty_starts_give_one_run(ros_env: dict[str, str], tmp_path: Path) -> None:
+    params = write_params(tmp_path / "fast_fail.yaml", to_flat_dict(params_from_mapping(MODEL)))
+    expected_ttf = in_process_ttf(1)  # CPAP decided at breath 0, applied from breath 1
+    assert expected_ttf != in_process_ttf(2)  # a missed breath 0 would show in the TTF
+    tables, ttfs = [], []
+    for i in range(STARTS):
+        table, ttf, log = one_start(ros_env, tmp_path, i, params, patient_first=i % 2 == 0)
+        assert "no breath_ack" not in log and "without it" not in log, f"run {i}:\n{log}"
+        tables.append(table)
+        ttfs.append(ttf)
+    assert ttfs == [expected_ttf] * STARTS
+    assert all(t == tables[0] for t in tables), "breath tables differ between starts"
+    assert tables[0][0][0] == 0 and tables[0][1][FIELDS.index("p_ao_cmh2o")] == CPAP_CMH2O
+
+
+def test_ack_peer_ready_only_once_its_breath_reader_matched() -> None:
+    """The count the start gate waits for: ack publishers, capped by matched breath readers."""
+    import types
+
+    from preterm_lung_sim.nodes.patient_node import PatientNode
+
+    graph = {"acks": 1, "readers": 0}
+    fake: Any = types.SimpleNamespace(
+        _ack_cache=(0, 0.0), _ack_topic="/breath_ack",
+        _pubs={"breath": types.SimpleNamespace(get_subscription_count=lambda: graph["readers"])},
+        count_publishers=lambda _topic: graph["acks"])
+    assert PatientNode.ack_peers(fake) == 0  # ack publisher seen, breath reader not matched
+    graph["readers"] = 1
+    assert PatientNode.ack_peers(fake) == 1
+    graph.update(acks=2, readers=1)
+    assert PatientNode.ack_peers(fake) == 1  # cached for 0.5 s
+    fake._ack_cache = (0, 0.0)
+    assert PatientNode.ack_peers(fake) == 1  # two ack publishers, one matched reader
