@@ -22,9 +22,11 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy, qos_policy_name_from_kind
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64, UInt32
@@ -97,8 +99,11 @@ class PatientNode(Node):
         self._encoder = m.SampleEncoder(self._pubs)
         self._seen: dict[tuple[str, int], None] = {}
         for name in c.COMMAND_TOPICS:  # latched and default-QoS publishers alike
-            for qos in (_qos.COMMAND_QOS, _qos.COMMAND_VOLATILE_QOS):
-                self.create_subscription(Float64, name, self._command_cb(name), qos)
+            latched = SubscriptionEventCallbacks(incompatible_qos=self._volatile_commander(name))
+            self.create_subscription(Float64, name, self._command_cb(name), _qos.COMMAND_QOS,
+                                     event_callbacks=latched)
+            self.create_subscription(Float64, name, self._command_cb(name),
+                                     _qos.COMMAND_VOLATILE_QOS)
         # after the command subscriptions: a command and the ack sent after it,
         # taken in one executor pass, are handled command first
         self.create_subscription(UInt32, "breath_ack", self._on_ack, _qos.ACK_QOS)
@@ -117,6 +122,31 @@ class PatientNode(Node):
             if len(self._seen) > 256:
                 self._seen.pop(next(iter(self._seen)))
             self.runner.command(name, float(msg.data))
+        return callback
+
+    def _volatile_commander(self, name: str) -> Any:
+        """The latched command reader's incompatible-QoS event: say what really happens.
+
+        A default-QoS (volatile) publisher cannot match the transient_local
+        reader; rclpy's default message ("No messages will be received from
+        it") would be false, since the volatile reader takes its commands.  A
+        reliable volatile publisher is reported at info level; any other
+        mismatch (best effort) is left to the volatile reader's own warning,
+        which is true for it.
+        """
+        def callback(event: Any) -> None:
+            if qos_policy_name_from_kind(event.last_policy_kind) != "DURABILITY":
+                return
+            topic = self.resolve_topic_name(name)
+            volatile = [i for i in self.get_publishers_info_by_topic(topic)
+                        if i.qos_profile.durability == DurabilityPolicy.VOLATILE]
+            if volatile and all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                                for i in volatile):
+                who = ", ".join(sorted({i.node_name or "?" for i in volatile}))
+                self.get_logger().info(
+                    f"volatile (default QoS) publisher on {topic} ({who}): its commands are "
+                    "taken by the patient's volatile command reader (the latched reader "
+                    "serves transient_local publishers only)")
         return callback
 
     def _on_ack(self, msg: UInt32) -> None:
