@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from preterm_lung_sim.model.patient import Patient
+from preterm_lung_sim.cohort.runner import warm_up
 from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
 from preterm_lung_sim.recording.analysis import analyze_bag
 from preterm_lung_sim.recording.batch import record_run
@@ -44,14 +44,13 @@ def main() -> None:
     args = parser.parse_args()
 
     params = scenario_params(TABLE5[args.scenario], "constant")
-    Patient(params).advance(1.0, 0.01)  # compile / load the model before timing
+    warm_up()  # compile / load the model before timing
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="recording_size_"))
     bag = root / f"{args.scenario}_{args.hours:g}h"
     rss: list[float] = []
     try:
         t0 = time.perf_counter()
-        result = record_run(
-            Patient(params),
+        result = record_run(params,
             bag,
             max_hours=args.hours,
             stop_on_failure=args.stop_on_failure,

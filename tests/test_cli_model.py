@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from preterm_lung_sim.model.patient import Patient
-from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
+from preterm_lung_sim.interface.scenario import load_scenario
 from preterm_lung_sim.model.steady_state import KEYS
+from preterm_lung_sim.runner.engine import run_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = Path(sys.executable).parent / "preterm-lung"
@@ -41,13 +41,12 @@ def test_simulate_json_matches_in_process_patient() -> None:
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
     assert set(result) == {"scenario", "rate", "apnea", "ttf_hours", "breaths",
-                           "simulated_hours", "wall_s"}
-    patient = Patient(scenario_params(TABLE5["s3"], "constant"))
-    patient.run(2.0)
+                           "simulated_hours", "horizon_hours", "events_applied", "wall_s"}
+    outcome = run_scenario(load_scenario("s3"), max_hours=2.0)
     assert result["scenario"] == "s3" and result["rate"] == "constant"
-    assert result["apnea"] is False
-    assert result["ttf_hours"] == pytest.approx(patient.failure_time_s / 3600.0, rel=1e-12)
-    assert result["breaths"] == patient.breath_index
+    assert result["apnea"] is False and result["horizon_hours"] == 2.0
+    assert result["ttf_hours"] == outcome.ttf_hours
+    assert result["breaths"] == outcome.breaths
 
 
 def test_simulate_variable_rate_with_apnea_and_yaml_scenario(tmp_path: Path) -> None:
@@ -153,7 +152,7 @@ def test_calibrate_errors_are_one_line_exit_2(args: tuple[str, ...], needle: str
 
 
 def test_calibrate_lists_candidates() -> None:
-    from preterm_lung_sim.model.calibration import CANDIDATES, DEFAULT_CANDIDATE
+    from preterm_lung_sim.paper.calibration import CANDIDATES, DEFAULT_CANDIDATE
 
     out = cli("calibrate", "--list")
     assert out.returncode == 0, out.stderr

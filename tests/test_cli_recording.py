@@ -15,9 +15,10 @@ import pytest
 from conftest import REPO, BackgroundNode, ProcessGroup
 from mcap.writer import Writer as McapWriter
 
-from preterm_lung_sim.model.patient import Patient
+from preterm_lung_sim.interface.scenario import Scenario
 from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
 from preterm_lung_sim.recording.batch import record_run
+from preterm_lung_sim.runner.engine import run_scenario
 
 _SCRIPT = REPO / ".venv" / "bin" / "preterm-lung"
 CLI = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "preterm_lung_sim.cli.main"]
@@ -32,24 +33,23 @@ def run_cli(env: dict[str, str], *args: str, timeout: float = 60) -> subprocess.
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("cli_bags")
-    record_run(Patient(S3), root / "s3", max_hours=1.0, metadata={"scenario": "s3"})
-    record_run(Patient(S3), root / "short", max_hours=3.0 / 3600.0)
-    record_run(Patient(S3), root / "long", max_hours=20.0 / 3600.0)
+    record_run(S3, root / "s3", max_hours=1.0, metadata={"scenario": "s3"})
+    record_run(S3, root / "short", max_hours=3.0 / 3600.0)
+    record_run(S3, root / "long", max_hours=20.0 / 3600.0)
     return {"s3": root / "s3", "short": root / "short", "long": root / "long"}
 
 
 def test_analyze_json_plots_csv(bags: dict[str, Path], ros_env: dict[str, str],
                                 tmp_path: Path) -> None:
-    ref = Patient(S3)
-    ref.run(1.0)
+    ref = run_scenario(Scenario("s3", S3), max_hours=1.0)
     out = run_cli(ros_env, "analyze", bags["s3"], "--json", "--plot", tmp_path / "figs",
                   "--csv", tmp_path / "series.csv")
     assert out.returncode == 0, out.stderr
     assert out.stderr == ""
     data = json.loads(out.stdout)
-    assert data["ttf_hours"] == pytest.approx(ref.failure_time_s / 3600.0, rel=1e-12)
+    assert data["ttf_hours"] == pytest.approx(ref.ttf_s / 3600.0, rel=1e-12)
     assert data["ttf_hours"] == data["metadata"]["result"]["ttf_hours"]
-    assert data["breaths"] == ref.breath_index and data["truncated"] is False
+    assert data["breaths"] == ref.breaths and data["truncated"] is False
     assert data["metadata"]["run"]["scenario"] == "s3"
     assert "static_curves" not in data["metadata"]
     names = sorted(Path(p).name for p in data["plots"])
@@ -65,11 +65,10 @@ def test_analyze_json_plots_csv(bags: dict[str, Path], ros_env: dict[str, str],
 
 
 def test_analyze_text(bags: dict[str, Path], ros_env: dict[str, str]) -> None:
-    ref = Patient(S3)
-    ref.run(1.0)
+    ref = run_scenario(Scenario("s3", S3), max_hours=1.0)
     out = run_cli(ros_env, "analyze", bags["s3"])
     assert out.returncode == 0, out.stderr
-    ttf = f"time to failure: {ref.failure_time_s / 3600.0:.4f} h\n"
+    ttf = f"time to failure: {ref.ttf_s / 3600.0:.4f} h\n"
     assert ttf in out.stdout and "scenario: s3" in out.stdout
     assert "truncated" not in out.stdout
 

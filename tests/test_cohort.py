@@ -153,17 +153,17 @@ def test_inadmissible_patient_is_a_row_not_an_exception() -> None:
 def test_solver_failure_and_other_errors_are_rows(monkeypatch: pytest.MonkeyPatch) -> None:
     base = scenario_params(TABLE5["s3"])
 
-    def solver_fails(self: object, max_hours: float) -> None:
+    def solver_fails(*_args: object, **_kwargs: object) -> None:
         raise SolverError("integrator stopped at t = 1.000 s: step size underflow")
 
-    monkeypatch.setattr(runner.Patient, "run", solver_fails)
+    monkeypatch.setattr(runner, "run_batch_of", solver_fails)
     row = runner.run_patient(base, {}, 0.1)
     assert row["status"] == "solver_error" and "step size underflow" in row["message"]
 
-    def crashes(self: object, max_hours: float) -> None:
+    def crashes(*_args: object, **_kwargs: object) -> None:
         raise ZeroDivisionError("boom")
 
-    monkeypatch.setattr(runner.Patient, "run", crashes)
+    monkeypatch.setattr(runner, "run_batch_of", crashes)
     row = runner.run_patient(base, {}, 0.1)
     assert row["status"] == "error" and row["message"] == "ZeroDivisionError: boom"
 
@@ -205,7 +205,7 @@ def test_relative_distributions_scale_each_arm_and_are_range_checked(tmp_path: P
 
 def test_export_patient_yaml_rebuilds_the_row_parameters(tmp_path: Path) -> None:
     from preterm_lung_sim.cli.cohort_cmds import export_patient
-    from preterm_lung_sim.model.scenarios import scenario_from_file
+    from preterm_lung_sim.interface.scenario import load_scenario
 
     spec = load_cohort(REPO / "config" / "cohorts" / "high_cw_variability.yaml")
     pid = spec.patients + 5  # second arm (CPAP), sample 5
@@ -214,7 +214,9 @@ def test_export_patient_yaml_rebuilds_the_row_parameters(tmp_path: Path) -> None
     values = spec.arm_values(1, design(spec))[5]
     expected = spec.arms[1].params(dict(zip(spec.parameter_names, map(float, values),
                                             strict=True)))
-    assert scenario_from_file(path) == expected
+    scenario = load_scenario(str(path))
+    assert scenario.params == expected
+    assert scenario.horizon_s == spec.arms[1].max_hours * 3600.0
 
 
 def test_paired_comparison_respects_censoring() -> None:

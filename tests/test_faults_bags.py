@@ -378,12 +378,11 @@ def test_cli_does_not_import_nodes_and_nodes_not_cli(ros_env: dict[str, str]) ->
 
 def test_state_only_bag_drops_the_breaths_cut_by_a_lost_span(tmp_path: Path) -> None:
     """Breaths recomputed from /state: the ones cut by the lost span are dropped, not half-read."""
-    from preterm_lung_sim.model.patient import Patient
     from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
     from preterm_lung_sim.recording.analysis import analyze_bag
     from preterm_lung_sim.recording.batch import record_run
 
-    record_run(Patient(scenario_params(TABLE5["s3"], "constant")), tmp_path / "b",
+    record_run(scenario_params(TABLE5["s3"], "constant"), tmp_path / "b",
                max_hours=0.1, topics=["/state", "/clock"], chunk_s=90.25)  # cut mid-breath
     good = analyze_bag(tmp_path / "b")
     assert good.source == "state" and good.breaths > 300

@@ -11,26 +11,24 @@ import yaml
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from preterm_lung_sim.interface.scenario import Scenario
 from preterm_lung_sim.model import breath_loop as bl
 from preterm_lung_sim.model.params import params_from_mapping, to_flat_dict
-from preterm_lung_sim.model.patient import SAMPLE_COLUMNS, Patient
+from preterm_lung_sim.model.patient import SAMPLE_COLUMNS
 from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
 from preterm_lung_sim.recording import cdr
 from preterm_lung_sim.recording.analysis import analyze_bag, topic_columns
 from preterm_lung_sim.recording.bag_reader import open_bag
+from preterm_lung_sim.recording.bag_sink import RECORDED_TOPICS, BagEncoder
 from preterm_lung_sim.recording.bag_writer import BagWriter, RecordingError
-from preterm_lung_sim.recording.batch import (
-    RECORDED_TOPICS,
-    SampleEncoder,
-    params_from_bag,
-    record_run,
-)
+from preterm_lung_sim.recording.batch import params_from_bag, record_run
 from preterm_lung_sim.recording.definitions import (
     BREATH_METRICS,
     FLOAT64,
     RESPIRATORY_STATE,
     TOPIC_TYPES,
 )
+from preterm_lung_sim.runner.engine import Engine, run_scenario, sampled
 
 S3 = scenario_params(TABLE5["s3"], "constant")
 SHORT_S = 72.0  # 0.02 h
@@ -40,10 +38,9 @@ STATE_FIELDS = SAMPLE_COLUMNS[2:]
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """s3 recorded for 72 s in 25 s chunks, and the reference from one in-process advance."""
-    ref = Patient(S3).advance(SHORT_S, 0.01, stop_on_failure=True)
+    ref = Engine(Scenario("s3", S3), cut=sampled(100.0, SHORT_S), horizon_s=SHORT_S).step()
     bag_dir = tmp_path_factory.mktemp("batch") / "s3"
-    result = record_run(
-        Patient(S3),
+    result = record_run(S3,
         bag_dir,
         max_hours=SHORT_S / 3600.0,
         chunk_s=25.0,
@@ -186,7 +183,7 @@ def test_cdr_packing_equals_rclpy(tmp_path: Path) -> None:
     breaths[:, bl.M_APNEA] = [0, 1, 0, 1]
     breaths[:, bl.M_FAILED] = [1, 0, 0, 1]
     with BagWriter(tmp_path / "b") as writer:
-        enc = SampleEncoder(writer, SAMPLE_COLUMNS, bl.METRIC_NAMES)
+        enc = BagEncoder(writer)
         srows, _ = enc.sample_rows(samples)
         brows, _ = enc.breath_rows(breaths)
 
@@ -238,34 +235,30 @@ def test_cdr_packing_equals_rclpy(tmp_path: Path) -> None:
 
 def test_ttf_equals_patient(tmp_path: Path) -> None:
     """A run of s3 to failure: TTF in the result, the analysis and the metadata agree."""
-    ref = Patient(S3)
-    ref.run(1.0)
-    assert ref.failed and 0.1 < ref.failure_time_s / 3600.0 < 0.4
-    patient = Patient(S3)
+    ref = run_scenario(Scenario("s3", S3), max_hours=1.0)
+    assert ref.failed and 0.1 < ref.ttf_s / 3600.0 < 0.4
     seen: list[float] = []
-    result = record_run(patient, tmp_path / "fail", max_hours=1.0, progress=seen.append)
-    assert result.failed and result.failure_time_s == ref.failure_time_s
-    assert seen == sorted(seen) and seen[-1] == patient.t_s
+    result = record_run(S3, tmp_path / "fail", max_hours=1.0, progress=seen.append)
+    assert result.failed and result.failure_time_s == ref.ttf_s
+    assert seen == sorted(seen) and seen[-1] == result.simulated_s
     analysis = analyze_bag(tmp_path / "fail")
-    assert analysis.ttf_hours == pytest.approx(ref.failure_time_s / 3600.0, rel=1e-12)
-    assert analysis.breaths == ref.breath_index == result.breaths
+    assert analysis.ttf_hours == pytest.approx(ref.ttf_s / 3600.0, rel=1e-12)
+    assert analysis.breaths == ref.breaths == result.breaths
     assert analysis.series["failed"][-1] == 1.0 and analysis.series["failed"][:-1].max() == 0.0
     meta = open_bag(tmp_path / "fail").metadata["result"]
-    assert float(meta["failure_time_s"]) == ref.failure_time_s
-    assert analysis.simulated_hours * 3600.0 == pytest.approx(ref.failure_time_s, abs=0.02)
+    assert float(meta["failure_time_s"]) == ref.ttf_s
+    assert analysis.simulated_hours * 3600.0 == pytest.approx(ref.ttf_s, abs=0.02)
 
 
 def test_path_errors_before_simulating(tmp_path: Path) -> None:
     (tmp_path / "used").mkdir()
     (tmp_path / "used" / "x").write_text("x")
-    patient = Patient(S3)
     with pytest.raises(RecordingError, match="not empty"):
-        record_run(patient, tmp_path / "used", max_hours=0.01)
+        record_run(S3, tmp_path / "used", max_hours=0.01)
     with pytest.raises(RecordingError, match="cannot create"):
-        record_run(patient, "/proc/no_such_dir/bag", max_hours=0.01)
-    assert patient.t_s == 0.0
+        record_run(S3, "/proc/no_such_dir/bag", max_hours=0.01)
     with pytest.raises(ValueError):
-        record_run(patient, tmp_path / "rate", max_hours=0.01, publish_rate_hz=0.0)
+        record_run(S3, tmp_path / "rate", max_hours=0.01, publish_rate_hz=0.0)
 
 
 def test_interrupt_finalises_bag(tmp_path: Path) -> None:
@@ -273,7 +266,7 @@ def test_interrupt_finalises_bag(tmp_path: Path) -> None:
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        record_run(Patient(S3), tmp_path / "int", max_hours=1.0, chunk_s=10.0, progress=stop)
+        record_run(S3, tmp_path / "int", max_hours=1.0, chunk_s=10.0, progress=stop)
     bag = open_bag(tmp_path / "int")
     assert not bag.truncated
     assert "KeyboardInterrupt" in bag.metadata["result"]["error"]
@@ -281,9 +274,9 @@ def test_interrupt_finalises_bag(tmp_path: Path) -> None:
 
 
 def _peak(bag_dir: Path, hours: float) -> int:
-    patient = Patient(params_from_mapping({"volume_loss.enabled": False}, S3))
+    params = params_from_mapping({"volume_loss.enabled": False}, S3)
     tracemalloc.start()
-    record_run(patient, bag_dir, max_hours=hours)
+    record_run(params, bag_dir, max_hours=hours)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return peak
@@ -300,8 +293,8 @@ def test_batch_memory_bounded(tmp_path: Path) -> None:
 def test_state_only_recording_recomputes_breaths(tmp_path: Path) -> None:
     """Without /breath the analysis recomputes breaths from /state: close to the model's."""
     params = params_from_mapping({"volume_loss.gain": 0.3}, S3)  # fails after ~2 min
-    full = record_run(Patient(params), tmp_path / "full", max_hours=1.0)
-    record_run(Patient(params), tmp_path / "state", max_hours=1.0, topics=["/state", "/clock"])
+    full = record_run(params, tmp_path / "full", max_hours=1.0)
+    record_run(params, tmp_path / "state", max_hours=1.0, topics=["/state", "/clock"])
     bag = open_bag(tmp_path / "state")
     assert set(bag.topics) == {"/state", "/clock"}
     a, b = analyze_bag(tmp_path / "full"), analyze_bag(tmp_path / "state")
@@ -318,7 +311,7 @@ def test_state_only_recording_recomputes_breaths(tmp_path: Path) -> None:
         np.testing.assert_allclose(b.series[key][1:], a.series[key][1:], rtol=rtol, err_msg=key)
     assert b.ttf_hours == a.ttf_hours
     with pytest.raises(ValueError, match="unknown topics"):
-        record_run(Patient(params), tmp_path / "bad", max_hours=0.01, topics=["/nope"])
+        record_run(params, tmp_path / "bad", max_hours=0.01, topics=["/nope"])
     assert not (tmp_path / "bad").exists()
 
 
@@ -333,7 +326,7 @@ def test_disk_full_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPa
 
     monkeypatch.setattr(batch_mod.os, "statvfs", lambda _p: Full())
     with pytest.raises(RecordingError, match="MB free"):
-        record_run(Patient(S3), tmp_path / "full", max_hours=0.01)
+        record_run(S3, tmp_path / "full", max_hours=0.01)
     assert not (tmp_path / "full").exists()
     monkeypatch.undo()
 
@@ -348,7 +341,7 @@ def test_disk_full_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPa
 
     monkeypatch.setattr(McapFileWriter, "_write", failing_write)
     with pytest.raises(RecordingError, match="No space left on device"):
-        record_run(Patient(S3), tmp_path / "enospc", max_hours=0.1, chunk_s=5.0)
+        record_run(S3, tmp_path / "enospc", max_hours=0.1, chunk_s=5.0)
     # not even the summary fits: the file ends cleanly at the last complete chunk
     from preterm_lung_sim.recording.bag_reader import open_bag
 
@@ -379,7 +372,7 @@ def test_disk_full_salvage_finishes_the_file(tmp_path: Path,
 
     monkeypatch.setattr(McapFileWriter, "close_chunk", failing_close)
     with pytest.raises(RecordingError, match="the bag was finalised with the data up to"):
-        record_run(Patient(S3), tmp_path / "full", max_hours=0.1, chunk_s=5.0)
+        record_run(S3, tmp_path / "full", max_hours=0.1, chunk_s=5.0)
     monkeypatch.undo()
     bag = open_bag(tmp_path / "full")
     assert not bag.truncated and not bag.gaps  # a complete file with summary and footer

@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 from conftest import REPO, WS_INSTALL, BackgroundNode, ProcessGroup
 
+from preterm_lung_sim.interface.scenario import Scenario
 from preterm_lung_sim.model.params import load_params, params_from_mapping
-from preterm_lung_sim.model.patient import Patient
 from preterm_lung_sim.recording.analysis import analyze_bag, topic_columns
 from preterm_lung_sim.recording.bag_reader import BagError, open_bag
 from preterm_lung_sim.recording.batch import params_from_bag, record_run
+from preterm_lung_sim.runner.engine import run_scenario
 
 PATIENT_NODE = WS_INSTALL / "preterm_lung_sim" / "lib" / "preterm_lung_sim" / "patient_node"
 CLI = REPO / ".venv" / "bin" / "preterm-lung"
@@ -73,16 +74,15 @@ def test_node_and_batch_recordings_agree(process_group: ProcessGroup, tmp_path: 
     assert not node.truncated and node.source == "breath"
     params = params_from_bag(node_bag)  # the recording alone reproduces the run
     assert params == params_from_mapping({"volume_loss.gain": GAIN}, load_params(HIGH_CW))
-    ref = Patient(params)
-    ref.run(1.0)
-    assert node.ttf_hours == pytest.approx(ref.failure_time_s / 3600.0, rel=1e-12)
+    ref = run_scenario(Scenario("high_cw", params), max_hours=1.0)
+    assert node.ttf_hours == pytest.approx(ref.ttf_s / 3600.0, rel=1e-12)
 
     batch_bag = tmp_path / "batch"
-    record_run(Patient(params), batch_bag, max_hours=1.0)
+    record_run(params, batch_bag, max_hours=1.0)
     batch = analyze_bag(batch_bag)
     assert batch.ttf_hours == node.ttf_hours
     n = min(node.breaths, batch.breaths)
-    assert n == node.breaths == batch.breaths == ref.breath_index
+    assert n == node.breaths == batch.breaths == ref.breaths
     for key in ("tidal_volume_ml", "eelv_ml", "eilv_ml", "c_l_ml_cmh2o", "t_end_s"):
         np.testing.assert_allclose(node.series[key][:n], batch.series[key][:n], rtol=1e-6,
                                    err_msg=key)
@@ -95,7 +95,7 @@ def test_node_and_batch_recordings_agree(process_group: ProcessGroup, tmp_path: 
     assert set(bb.metadata) <= set(nb.metadata) | {"scenario"}
     assert nb.metadata["static_curves"] == bb.metadata["static_curves"]
     result = nb.metadata["result"]
-    assert float(result["failure_time_s"]) == pytest.approx(ref.failure_time_s, rel=1e-12)
+    assert float(result["failure_time_s"]) == pytest.approx(ref.ttf_s, rel=1e-12)
     t_node, s_node = topic_columns(nb, "/state", STATE_FIELDS)
     t_batch, s_batch = topic_columns(bb, "/state", STATE_FIELDS)
     assert len(t_node) == len(t_batch) > 10_000

@@ -18,6 +18,11 @@ from functools import cache
 from pathlib import Path
 
 from preterm_lung_sim.interface import contract as c
+from preterm_lung_sim.interface.contract import BREATH_METRICS as BREATH_METRICS
+from preterm_lung_sim.interface.contract import CLOCK as CLOCK
+from preterm_lung_sim.interface.contract import DIAGNOSTIC_ARRAY as DIAGNOSTIC_ARRAY
+from preterm_lung_sim.interface.contract import FLOAT64 as FLOAT64
+from preterm_lung_sim.interface.contract import RESPIRATORY_STATE as RESPIRATORY_STATE
 
 SEPARATOR = "=" * 80
 

@@ -23,8 +23,9 @@ from preterm_lung_sim.model.scenarios import (
     PAPER_ORDERINGS,
     TABLE5,
     VARIANTS,
-    run_to_failure,
 )
+from preterm_lung_sim.paper.calibration import TWO_PARAMETER_FIT_CELLS, two_parameter_overrides
+from preterm_lung_sim.paper.table5 import run_cell
 
 #: Cells of the default reading outside 15%, with the ratio measured by
 #: `make reproduce` (docs/reproduction.md). Strict: a cell that comes inside fails.
@@ -45,9 +46,9 @@ FAST_ROWS = ("s1", "s3", "s4", "s11", "s12", "s13", "s14")
 
 @cache
 def ttf_hours(name: str, variant: str = "constant") -> float:
-    patient = run_to_failure(name, variant, max_hours=4.0 * paper(name, variant))
-    assert patient.failed, f"{name} {variant} did not fail within 4x the paper's time"
-    return patient.failure_time_s / 3600.0
+    outcome = run_cell(name, variant, max_hours=4.0 * paper(name, variant))
+    assert outcome.ttf_hours is not None, f"{name} {variant}: no failure within 4x the paper"
+    return outcome.ttf_hours
 
 
 def paper(name: str, variant: str = "constant") -> float:
@@ -122,10 +123,8 @@ def test_laryngeal_braking_extends_ttf_about_tenfold() -> None:
 
 def test_declared_two_parameter_fit_is_in_force_on_its_fit_cells() -> None:
     """calibration.TWO_PARAMETER_VALUES reproduce s3 and s13 (its fit cells) within 1%."""
-    from preterm_lung_sim.model.calibration import TWO_PARAMETER_FIT_CELLS, two_parameter_overrides
-
     for name in TWO_PARAMETER_FIT_CELLS:
-        patient = run_to_failure(name, "constant", two_parameter_overrides(),
-                                 max_hours=2.0 * paper(name))
-        assert patient.failure_time_s is not None
-        assert patient.failure_time_s / 3600.0 == pytest.approx(paper(name), rel=0.01), name
+        outcome = run_cell(name, "constant", two_parameter_overrides(),
+                           max_hours=2.0 * paper(name))
+        assert outcome.ttf_hours is not None
+        assert outcome.ttf_hours == pytest.approx(paper(name), rel=0.01), name

@@ -12,8 +12,8 @@ from typing import Any
 
 import pytest
 
-from preterm_lung_sim.model import calibration as cal
 from preterm_lung_sim.model.params import ParameterError, PatientParams
+from preterm_lung_sim.paper import calibration as cal
 
 
 def test_parse_cells() -> None:
