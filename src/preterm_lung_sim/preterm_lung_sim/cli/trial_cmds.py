@@ -1,7 +1,12 @@
 """``preterm-lung trial``: run a CPAP controller node against a scenario suite and score it.
 
+With ``--cohort FILE`` it is a population trial instead: every sampled infant
+under the controller class ``--policy module:Class`` and each reference
+(in process, on Dask; :mod:`preterm_lung_sim.trial.population`).
+
 Also the ``trial`` executable of the ROS package (``ros2 run preterm_lung_sim
-trial ...``), with the same arguments.  See README "Controller trials".
+trial ...``), with the same arguments.  See README "Controller trials" and
+docs/trials.md.
 """
 
 from __future__ import annotations
@@ -28,6 +33,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     who.add_argument("--ros-run", nargs=2, metavar=("PACKAGE", "EXECUTABLE"),
                      help="resolve the controller like 'ros2 run PACKAGE EXECUTABLE' "
                           "(ament index), e.g. --ros-run preterm_lung_sim threshold_controller")
+    who.add_argument("--policy", metavar="MODULE:CLASS",
+                     help="population trial (--cohort): a controller class run in process, "
+                          "e.g. my_pkg.my_module:MyController, or a reference name")
+    pop = p.add_argument_group("population trials (--cohort)")
+    pop.add_argument("--cohort", type=Path, metavar="FILE",
+                     help="a cohort file with one base arm (e.g. "
+                          "config/cohorts/high_cw_population.yaml): every sampled infant in "
+                          "every arm; rerun with the same --out to resume")
+    pop.add_argument("--policy-params", default="", metavar="TEXT",
+                     help="the class's parameters: 'name=value,...' or a YAML mapping")
+    pop.add_argument("--observation", choices=("truth", "device"), default="truth",
+                     help="what the controllers see: truth (the breath fields) or device "
+                          "(what a CPAP device measures; references that cannot read it run "
+                          "on truth)")
+    pop.add_argument("--sensor", default="", metavar="TEXT",
+                     help="device parameters, 'name=value,...' (sensors.SENSOR_PARAMETERS)")
+    pop.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="an existing Dask scheduler (default: a local cluster on 127.0.0.1)")
+    pop.add_argument("--workers", type=int, default=None,
+                     help="local worker processes (default: one per core)")
+    pop.add_argument("--batch-size", type=int, default=None,
+                     help="infants per Dask task (default: automatic)")
     p.add_argument("--label", help="name of the controller under test in the report "
                                    "(default: the executable's name)")
     p.add_argument("--suite", default="smoke",
@@ -87,7 +114,7 @@ def add_parsers(sub: Any) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    from preterm_lung_sim.cli.main import CliError
+    from preterm_lung_sim.cli.errors import CliError
 
     def bad(option: str, value: Any, allowed: str) -> CliError:
         return CliError(f"{option} = {value!r} is outside the allowed range {allowed}")
@@ -121,7 +148,7 @@ def _check(args: argparse.Namespace) -> None:
 
 def options_from_args(args: argparse.Namespace) -> Any:
     """TrialOptions from parsed arguments (raises CliError / SuiteError / TrialError)."""
-    from preterm_lung_sim.cli.main import CliError
+    from preterm_lung_sim.cli.errors import CliError
     from preterm_lung_sim.trial.bed import BedConfig, ControllerSpec, package_executable
     from preterm_lung_sim.trial.runner import TrialOptions
     from preterm_lung_sim.trial.suite import load_suite
@@ -171,12 +198,14 @@ def options_from_args(args: argparse.Namespace) -> Any:
 
 
 def cmd_trial(args: argparse.Namespace) -> int:
-    from preterm_lung_sim.cli.main import CliError
+    from preterm_lung_sim.cli.errors import CliError
     from preterm_lung_sim.trial.bed import TrialError
     from preterm_lung_sim.trial.policies import PolicyParameterError
     from preterm_lung_sim.trial.runner import run_trial
     from preterm_lung_sim.trial.suite import SuiteError
 
+    if args.cohort is not None or args.policy is not None:
+        return cmd_population(args)
     try:
         opts = options_from_args(args)
     except (SuiteError, TrialError, PolicyParameterError) as exc:
@@ -208,9 +237,97 @@ def cmd_trial(args: argparse.Namespace) -> int:
     return 130 if result.interrupted else 0
 
 
+def population_from_args(args: argparse.Namespace) -> Any:
+    """The PopulationSpec of parsed arguments (raises CliError)."""
+    from preterm_lung_sim.cli.errors import CliError
+    from preterm_lung_sim.cohort.spec import load_cohort
+    from preterm_lung_sim.control.policies import POLICIES
+    from preterm_lung_sim.control.protocol import PolicyParameterError, parse_params
+    from preterm_lung_sim.model.params import ParameterError
+    from preterm_lung_sim.trial.population import ArmSpec, make_population
+
+    if args.cohort is None:
+        raise CliError("--policy runs a population trial: give --cohort FILE (suite trials "
+                       "run controller nodes: --controller or --ros-run)")
+    if args.policy is None:
+        raise CliError("--cohort with --controller/--ros-run: ROS arms in population trials "
+                       "are not implemented yet; use --policy module:Class")
+    if args.max_horizon_h is not None and not 0.0 < args.max_horizon_h <= 1000.0:
+        raise CliError(f"--max-horizon-h = {args.max_horizon_h!r} is outside the allowed "
+                       "range (0, 1000]")
+    if args.label is not None and not re.match(r"^[A-Za-z0-9_.-]{1,64}$", args.label):
+        raise CliError(f"--label = {args.label!r} must match [A-Za-z0-9_.-]{{1,64}}")
+    refs = tuple(r.strip() for r in args.references.split(",") if r.strip())
+    unknown = [r for r in refs if r not in POLICIES]
+    if unknown:
+        raise CliError(f"--references: unknown reference '{unknown[0]}' (allowed: "
+                       f"{', '.join(POLICIES)})")
+    label = args.label or (args.policy if args.policy in POLICIES
+                           else args.policy.rpartition(":")[2] or "policy")
+    try:
+        cohort = load_cohort(args.cohort)
+        params = tuple(sorted(parse_params(args.policy_params).items()))
+        arms = [ArmSpec(label, args.policy, params, args.observation)]
+        arms += [ArmSpec(r, r, (), args.observation, reference=True) for r in refs
+                 if not (r == args.policy and not params)]
+        sensor = {k: v for k, v in parse_params(args.sensor).items()}
+        return make_population(cohort, arms, args.max_horizon_h, sensor)
+    except (ParameterError, PolicyParameterError, OSError) as exc:
+        raise CliError(str(exc)) from None
+
+
+def cmd_population(args: argparse.Namespace) -> int:
+    """A population trial: run (or resume), then the endpoints and the report."""
+    from preterm_lung_sim.cli.errors import CliError
+    from preterm_lung_sim.cohort import results
+    from preterm_lung_sim.model.params import ParameterError
+    from preterm_lung_sim.trial.population import run_population
+    from preterm_lung_sim.trial.population_report import write_population_report
+
+    spec = population_from_args(args)
+    out = args.out or Path("trials") / f"{spec.arms[0].label}-{spec.cohort.name}"
+    print(f"trial: {spec.patients} infants x {len(spec.arms)} arms "
+          f"({', '.join(f'{a.label} [{a.observation}]' for a in spec.arms)}), horizon "
+          f"{spec.horizon_s / 3600:g} h -> {out}", file=sys.stderr, flush=True)
+    interrupted = False
+    try:
+        stats = run_population(spec, out, scheduler=args.scheduler, n_workers=args.workers,
+                               batch_size=args.batch_size,
+                               progress=not args.no_progress and sys.stderr.isatty())
+    except ParameterError as exc:
+        raise CliError(str(exc)) from None
+    except KeyboardInterrupt:
+        interrupted = True
+        stats = None
+    rows = results.read_results(out)
+    if len(rows):
+        results.write_combined(out, rows)
+    summary = write_population_report(out, spec, rows)
+    if args.json:
+        print(json.dumps(summary, indent=2, default=str))
+    else:
+        for name, arm in summary["arms"].items():
+            km, rm = arm["kaplan_meier"], arm["rmst"]
+            med = "> horizon" if km["median_h"] is None else f"{km['median_h']:.3g} h"
+            rmst_h = "-" if rm["rmst_h"] is None else f"{rm['rmst_h']:.3g} h"
+            vs = summary["versus_reference"].get(name)
+            hr = "" if not vs or vs["hazard_ratio"] is None else \
+                f"; HR vs {summary['reference']} {vs['hazard_ratio']:.3g}"
+            print(f"{name}: {arm['ok']} ok ({arm['failed']} failed, {arm['censored']} censored)"
+                  f", median TTF {med}, RMST {rmst_h}{hr}")
+        print(f"report: {out / 'report.html'} (also report.md, summary.json, results.parquet)")
+    if stats is not None and stats.failed_batches:
+        for line in stats.failed_batches:
+            print(f"failed batch: {line}", file=sys.stderr)
+    if interrupted:
+        print("interrupted: rerun the same command to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``trial`` executable (same options as ``preterm-lung trial``)."""
-    from preterm_lung_sim.cli.main import user_errors
+    from preterm_lung_sim.cli.errors import user_errors
 
     parser = argparse.ArgumentParser(prog="trial", description=__doc__.splitlines()[0])
     add_arguments(parser)

@@ -200,16 +200,23 @@ def run_cohort(spec: CohortSpec, out: str | Path, *, client: Any = None,
     return stats
 
 
-def _submit_all(client: Any, batches: Iterator[Batch], spec: CohortSpec, out: Path,
+def _submit_all(client: Any, batches: Iterator[Any], spec: Any, out: Path,
                 stats: RunStats, threads: int, progress: bool,
-                on_batch: Callable[[RunStats], None] | None) -> None:
+                on_batch: Callable[[RunStats], None] | None,
+                task: Callable[[Any], dict[str, list[Any]]] = run_batch,
+                types: dict[str, Any] | None = None) -> None:
+    """Keep a bounded number of ``task(batch)`` in flight; write each result as a part file.
+
+    ``task`` and ``types`` (the row schema) default to the cohort's; the population
+    trial (:mod:`preterm_lung_sim.trial.population`) passes its own.
+    """
     from distributed import as_completed
     from tqdm import tqdm
 
     names = spec.parameter_names
     queue = batches
     limit = max(2, IN_FLIGHT_PER_THREAD * threads)
-    first = [client.submit(run_batch, b, pure=False, key=_key(b))
+    first = [client.submit(task, b, pure=False, key=_key(b))
              for b in _take(queue, limit)]
     futures = as_completed(first)
     bar = tqdm(total=stats.total_rows, initial=stats.done_before, desc=spec.name,
@@ -225,7 +232,7 @@ def _submit_all(client: Any, batches: Iterator[Batch], spec: CohortSpec, out: Pa
             finally:
                 fut.release()
             if columns is not None:
-                results.write_part(out, columns, names)
+                results.write_part(out, columns, names, types)
                 n = len(columns["patient_id"])
                 stats.rows_written += n
                 stats.batches += 1
@@ -233,7 +240,7 @@ def _submit_all(client: Any, batches: Iterator[Batch], spec: CohortSpec, out: Pa
                 if on_batch is not None:
                     on_batch(stats)
             for b in _take(queue, 1):
-                futures.add(client.submit(run_batch, b, pure=False, key=_key(b)))
+                futures.add(client.submit(task, b, pure=False, key=_key(b)))
     except BaseException:
         with contextlib.suppress(Exception):
             client.cancel(list(futures.futures))
@@ -242,11 +249,11 @@ def _submit_all(client: Any, batches: Iterator[Batch], spec: CohortSpec, out: Pa
         bar.close()
 
 
-def _key(batch: Batch) -> str:
+def _key(batch: Any) -> str:
     return f"cohort-{batch.arm}-{batch.patient_ids[0]}-{os.getpid()}-{time.monotonic_ns()}"
 
 
-def _take(it: Iterator[Batch], n: int) -> list[Batch]:
+def _take(it: Iterator[Any], n: int) -> list[Any]:
     out = []
     for _ in range(n):
         try:

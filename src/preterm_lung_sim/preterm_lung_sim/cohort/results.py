@@ -42,9 +42,11 @@ _TYPES: dict[str, pa.DataType] = {
 PARTS = "results"
 
 
-def schema(parameter_names: list[str]) -> pa.Schema:
-    """Arrow schema of a result row: outcome columns, then the sampled parameters."""
-    return pa.schema([*(pa.field(k, t) for k, t in _TYPES.items()),
+def schema(parameter_names: list[str], types: dict[str, pa.DataType] | None = None,
+           ) -> pa.Schema:
+    """Arrow schema of a result row: outcome columns (``types``, default the cohort's),
+    then the sampled parameters."""
+    return pa.schema([*(pa.field(k, t) for k, t in (types or _TYPES).items()),
                       *(pa.field(n, pa.float64()) for n in parameter_names)])
 
 
@@ -76,10 +78,11 @@ def prepare_output(out: Path, spec: CohortSpec) -> None:
     os.replace(tmp, meta)
 
 
-def write_part(out: Path, columns: dict[str, list[Any]], parameter_names: list[str]) -> Path:
+def write_part(out: Path, columns: dict[str, list[Any]], parameter_names: list[str],
+               types: dict[str, pa.DataType] | None = None) -> Path:
     """Write one finished batch atomically; return the part file."""
-    table = pa.table({k: columns[k] for k in schema(parameter_names).names},
-                     schema=schema(parameter_names))
+    table_schema = schema(parameter_names, types)
+    table = pa.table({k: columns[k] for k in table_schema.names}, schema=table_schema)
     first = min(columns["patient_id"])
     parts = out / PARTS
     parts.mkdir(parents=True, exist_ok=True)

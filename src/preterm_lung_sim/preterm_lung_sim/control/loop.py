@@ -62,6 +62,7 @@ class LoopResult:
     breaths: np.ndarray = field(default_factory=lambda: np.empty((0, bl.N_MET)))
     observations: list[dict[str, Any]] = field(default_factory=list)  # kept on request
     device_truth: dict[str, float] = field(default_factory=dict)  # means over breaths
+    wob_mj_total: float | None = None  # device mode: imposed work of breathing, summed
 
     @property
     def cpap_commands(self) -> list[tuple[float, float]]:
@@ -76,6 +77,7 @@ class _DeviceFeed:
         self.pending: list[np.ndarray] = []
         self.leak_sum = 0.0
         self.open_sum = 0.0
+        self.wob_sum = 0.0
         self.n = 0
 
     def observe(self, step: Step, engine: Engine) -> dict[str, Any]:
@@ -85,6 +87,9 @@ class _DeviceFeed:
         self.pending = []
         obs = self.device.observe(rows[:, _T], rows[:, _PAO], rows[:, _FLOW], rows[:, _VOL],
                                   int(step.breaths[-1, bl.M_INDEX]), engine.commands[CPAP])
+        wob = obs["imposed_wob_mj"]
+        if wob == wob:
+            self.wob_sum += wob
         truth = self.device.truth
         if truth:
             self.leak_sum += truth["leak_l_min"]
@@ -151,6 +156,7 @@ def run_policy(controller: Any, scenario: Scenario, observation: str = "truth", 
     if feed is not None and feed.n:
         result.device_truth = {"leak_l_min_mean": feed.leak_sum / feed.n,
                                "mouth_open_fraction": feed.open_sum / feed.n}
+        result.wob_mj_total = feed.wob_sum
     return result
 
 

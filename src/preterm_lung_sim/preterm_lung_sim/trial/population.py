@@ -1,0 +1,363 @@
+"""Population trials: every sampled infant of a cohort file under every controller arm.
+
+A *population* is a cohort file (:mod:`preterm_lung_sim.cohort.spec`) with
+exactly one base arm (the infant the distributions vary around).  The trial's
+arms are controllers: the one under test (``--policy module:Class``) and the
+references (``none``, ``threshold``, ...), each run on every sampled infant
+(paired: the same sample index, parameters and seed in every arm).  The
+model's own CPAP trigger is always off: the arm's controller decides.
+
+Each infant runs in process on the one simulation loop
+(:func:`preterm_lung_sim.control.loop.run_policy`), observing ``truth`` or
+``device``; a reference that cannot read ``device`` (threshold and PI read
+F_rec,EI, which no device measures) runs on ``truth`` and its row says so.
+
+Execution reuses the cohort machinery: the Dask engine (embedded
+LocalCluster on 127.0.0.1 by default, ``scheduler=`` for a cluster), batches
+as tasks, one Parquet part file per finished batch, resume (a rerun skips
+every row on disk; the fingerprint refuses a changed trial).  A bad infant is
+a row with its status (``invalid``, ``solver_error``, ``controller_error``,
+``error``), never a lost run.
+
+Row ids: ``patient_id = arm index x patients + sample index``.  Infant seed:
+:func:`infant_seed` (cohort seed, sample index) -- the same in every arm.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import math
+import os
+import socket
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from preterm_lung_sim.cohort.sampling import design
+from preterm_lung_sim.cohort.spec import CohortSpec
+from preterm_lung_sim.model.params import ParameterError, PatientParams, params_from_mapping
+
+TRIGGER_OFF = {"interventions.cpap_trigger_f_rec": 0.0}
+STATUSES = ("ok", "invalid", "solver_error", "controller_error", "error")
+HIGH_CPAP_CMH2O = 8.0
+
+#: Result columns besides the sampled parameters (name -> meaning); the Parquet schema.
+ROW_COLUMNS: dict[str, str] = {
+    "patient_id": "row id: arm index * patients + sample index",
+    "arm": "controller arm label",
+    "sample_index": "sampled infant (the same infant in every arm)",
+    "seed": "the infant's seed (device noise, leak episodes): the same in every arm",
+    "observation": "what the controller read: truth | device",
+    "status": "ok | invalid | solver_error | controller_error | error",
+    "message": "why the status is not ok ('' when ok)",
+    "failed": "reached the failure criterion within the horizon",
+    "censored": "ok and no failure by the horizon",
+    "ttf_s": "time to failure, s (NaN when censored or not ok)",
+    "observed_s": "TTF if failed, else the simulated time reached (the horizon)",
+    "horizon_s": "the trial horizon, s",
+    "breaths": "breaths simulated",
+    "cpap_start_s": "first time CPAP > 0, s (NaN: never)",
+    "cpap_mean_cmh2o": "time-weighted mean CPAP over the observed span",
+    "cpap_max_cmh2o": "highest CPAP applied",
+    "pressure_time_product_cmh2o_h": "integral of CPAP over the observed span, cmH2O h",
+    "time_above_8_cmh2o_s": "time with CPAP above 8 cmH2O, s (safety)",
+    "command_changes": "applied commands that changed a value",
+    "imposed_wob_mj_per_min": "device mode: imposed work of breathing per minute (mJ/min)",
+    "leak_l_min_mean": "device mode: true mean interface leak (L/min)",
+    "mouth_open_fraction": "device mode: fraction of breaths' samples with the mouth open",
+    "wall_s": "wall time of this row on its worker, s",
+    "cpu_s": "CPU time of this row, s",
+    "worker": "host:pid of the worker",
+}
+
+
+def _types() -> dict[str, Any]:
+    import pyarrow as pa
+
+    ints = {"patient_id", "sample_index", "seed", "breaths", "command_changes"}
+    text = {"arm", "observation", "status", "message", "worker"}
+    bools = {"failed", "censored"}
+    return {k: pa.int64() if k in ints else pa.string() if k in text
+            else pa.bool_() if k in bools else pa.float64() for k in ROW_COLUMNS}
+
+
+def infant_seed(cohort_seed: int, sample_index: int) -> int:
+    """The infant's seed: a hash of (cohort seed, sample index), in [0, 2^31)."""
+    digest = hashlib.sha256(f"{cohort_seed}:{sample_index}".encode()).digest()
+    return int.from_bytes(digest[:4], "little") & 0x7FFFFFFF
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """One controller arm: an in-process class, or a ROS command (a bed per infant)."""
+
+    label: str
+    policy: str = ""  # module:Class or a reference name (in process)
+    params: tuple[tuple[str, Any], ...] = ()
+    observation: str = "truth"
+    reference: bool = False
+    command: tuple[str, ...] = ()  # ROS arm: the controller's command line
+
+    @property
+    def ros(self) -> bool:
+        return bool(self.command)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"label": self.label, "policy": self.policy, "params": dict(self.params),
+                "observation": self.observation, "reference": self.reference,
+                "command": list(self.command)}
+
+
+@dataclass(frozen=True)
+class PopulationSpec:
+    """A validated population trial (duck-types CohortSpec for cohort.results)."""
+
+    cohort: CohortSpec
+    arms: tuple[ArmSpec, ...]
+    horizon_s: float
+    sensor: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def name(self) -> str:
+        return self.cohort.name
+
+    @property
+    def source(self) -> str:
+        return self.cohort.source
+
+    @property
+    def patients(self) -> int:
+        return self.cohort.patients
+
+    @property
+    def parameter_names(self) -> list[str]:
+        return self.cohort.parameter_names
+
+    @property
+    def n_rows(self) -> int:
+        return self.patients * len(self.arms)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"format": "preterm_lung_sim.population_trial/1", "cohort": self.cohort.as_dict(),
+                "cohort_fingerprint": self.cohort.fingerprint(),
+                "arms": [a.as_dict() for a in self.arms], "horizon_s": self.horizon_s,
+                "sensor": dict(self.sensor)}
+
+    def fingerprint(self) -> str:
+        text = json.dumps(self.as_dict(), sort_keys=True, allow_nan=False, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def make_population(cohort: CohortSpec, arms: list[ArmSpec], horizon_h: float | None = None,
+                    sensor: dict[str, Any] | None = None) -> PopulationSpec:
+    """Check the cohort (one base arm) and the arms; ParameterError (one line) otherwise."""
+    from preterm_lung_sim.control.protocol import load_controller, observations_of
+    from preterm_lung_sim.sensors import SensorConfig
+
+    if len(cohort.arms) != 1:
+        raise ParameterError(f"{cohort.source}: a trial population needs exactly one base arm "
+                             f"(found {len(cohort.arms)}: "
+                             f"{', '.join(a.name for a in cohort.arms)}); the trial's arms are "
+                             "the controllers")
+    labels = [a.label for a in arms]
+    if len(set(labels)) != len(labels):
+        raise ParameterError(f"arm labels must differ: {labels}")
+    checked = []
+    for arm in arms:
+        if arm.ros:
+            checked.append(arm)
+            continue
+        ctl = load_controller(arm.policy, dict(arm.params))  # PolicyParameterError
+        observation = arm.observation
+        if observation not in observations_of(ctl):
+            if not arm.reference:
+                raise ParameterError(f"--policy {arm.policy}: the class reads only "
+                                     f"{', '.join(observations_of(ctl))}, not {observation} "
+                                     "(its OBSERVATIONS)")
+            observation = "truth"
+        checked.append(ArmSpec(arm.label, arm.policy, arm.params, observation, arm.reference))
+    hours = cohort.max_hours if horizon_h is None else min(horizon_h, cohort.max_hours)
+    cfg = SensorConfig.make(sensor)
+    return PopulationSpec(cohort, tuple(checked), hours * 3600.0, cfg.values)
+
+
+# ------------------------------------------------------------------ worker side
+@dataclass(frozen=True)
+class PopBatch:
+    """Infants of one arm for one task (picklable)."""
+
+    arm: str
+    arm_spec: ArmSpec
+    base: PatientParams
+    horizon_s: float
+    parameter_names: tuple[str, ...]
+    patient_ids: tuple[int, ...]
+    sample_indices: tuple[int, ...]
+    seeds: tuple[int, ...]
+    values: tuple[tuple[float, ...], ...]
+    sensor: tuple[tuple[str, Any], ...] = ()
+    scenario_name: str = "infant"
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def pressure_endpoints(cpap: list[tuple[float, float]], initial: float, span_s: float,
+                       ) -> dict[str, float]:
+    """CPAP trace endpoints over [0, span_s] (trial.score's piecewise-constant trace)."""
+    from .score import cpap_trace
+
+    times, values = cpap_trace(cpap, initial, span_s)
+    widths, levels = np.diff(times), values[:-1]
+    integral = float(np.sum(widths * levels))
+    on = np.flatnonzero(levels > 0.0)
+    return {"cpap_start_s": float(times[on[0]]) if on.size else math.nan,
+            "cpap_mean_cmh2o": integral / span_s if span_s > 0 else float(initial),
+            "cpap_max_cmh2o": float(np.max(levels)) if levels.size else float(initial),
+            "pressure_time_product_cmh2o_h": integral / 3600.0,
+            "time_above_8_cmh2o_s": float(np.sum(widths[levels > HIGH_CPAP_CMH2O + 1e-12]))}
+
+
+def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: float,
+               seed: int, sensor: Any, name: str) -> dict[str, Any]:
+    """One infant under one controller: the outcome columns of its row."""
+    from preterm_lung_sim.control.loop import run_policy
+    from preterm_lung_sim.interface.scenario import Scenario
+    from preterm_lung_sim.model.patient import SolverError
+
+    nan = math.nan
+    row: dict[str, Any] = {k: nan for k in ROW_COLUMNS}
+    row.update(status="ok", message="", failed=False, censored=False, breaths=0,
+               command_changes=0, observation=arm.observation, horizon_s=horizon_s)
+    try:
+        scenario = Scenario(name, params, horizon_s)
+        result = run_policy(controller, scenario, arm.observation, seed=seed, sensor=sensor,
+                            horizon_s=horizon_s, infant=name)
+    except SolverError as exc:
+        row.update(status="solver_error", message=_one_line(exc))
+        return row
+    except ParameterError as exc:  # a command outside the accepted range
+        row.update(status="controller_error", message=_one_line(exc))
+        return row
+    except Exception as exc:  # noqa: BLE001 - a controller bug is this infant's row
+        row.update(status="controller_error", message=f"{type(exc).__name__}: {_one_line(exc)}")
+        return row
+    out = result.outcome
+    span = out.ttf_s if out.failed and out.ttf_s is not None else out.simulated_s
+    initial = float(params.interventions.p_ao_cmh2o)
+    row.update(failed=out.failed, censored=not out.failed,
+               ttf_s=out.ttf_s if out.failed and out.ttf_s is not None else nan,
+               observed_s=span, breaths=out.breaths,
+               command_changes=sum(1 for c in out.history
+                                   if c.source == "policy" and c.value != c.old),
+               **pressure_endpoints(result.cpap_commands, initial, span))
+    if result.device_truth:
+        row.update(leak_l_min_mean=result.device_truth["leak_l_min_mean"],
+                   mouth_open_fraction=result.device_truth["mouth_open_fraction"])
+    if arm.observation == "device" and result.wob_mj_total is not None and span > 0:
+        row["imposed_wob_mj_per_min"] = result.wob_mj_total / (span / 60.0)
+    return row
+
+
+def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
+    """Every infant of ``batch`` (rows as columns, sampled parameters included)."""
+    from preterm_lung_sim.control.protocol import load_controller
+    from preterm_lung_sim.sensors import SensorConfig
+
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    columns: dict[str, list[Any]] = {k: [] for k in ROW_COLUMNS}
+    for name in batch.parameter_names:
+        columns[name] = []
+    arm = batch.arm_spec
+    controller = load_controller(arm.policy, dict(arm.params))
+    sensor = SensorConfig(batch.sensor) if batch.sensor else None
+    for pid, sample, seed, values in zip(batch.patient_ids, batch.sample_indices, batch.seeds,
+                                         batch.values, strict=True):
+        start, cpu = time.perf_counter(), time.process_time()
+        sampled = dict(zip(batch.parameter_names, values, strict=True))
+        try:
+            params = params_from_mapping({**sampled, **TRIGGER_OFF}, batch.base)
+        except ParameterError as exc:
+            row: dict[str, Any] = {k: math.nan for k in ROW_COLUMNS}
+            row.update(status="invalid", message=_one_line(exc), failed=False, censored=False,
+                       breaths=0, command_changes=0, observation=arm.observation,
+                       horizon_s=batch.horizon_s)
+        else:
+            row = run_infant(arm, controller, params, batch.horizon_s, seed, sensor,
+                             f"{batch.scenario_name}-{sample}")
+        row.update(patient_id=pid, arm=batch.arm, sample_index=sample, seed=seed,
+                   worker=worker, wall_s=time.perf_counter() - start,
+                   cpu_s=time.process_time() - cpu)
+        for key in ROW_COLUMNS:
+            columns[key].append(row[key])
+        for name_, value in sampled.items():
+            columns[name_].append(value)
+    return columns
+
+
+# ------------------------------------------------------------------ client side
+def plan(spec: PopulationSpec, done: set[int], batch_size: int) -> Iterator[PopBatch]:
+    """Batches (one arm each) of every row not in ``done``, in row order (lazily)."""
+    cohort = spec.cohort
+    values = cohort.arm_values(0, design(cohort))
+    names = tuple(cohort.parameter_names)
+    base = cohort.arms[0].base
+    for a, arm in enumerate(spec.arms):
+        todo = [s for s in range(cohort.patients) if a * cohort.patients + s not in done]
+        for i in range(0, len(todo), batch_size):
+            samples = todo[i:i + batch_size]
+            yield PopBatch(
+                arm=arm.label, arm_spec=arm, base=base, horizon_s=spec.horizon_s,
+                parameter_names=names,
+                patient_ids=tuple(a * cohort.patients + s for s in samples),
+                sample_indices=tuple(samples),
+                seeds=tuple(infant_seed(cohort.seed, s) for s in samples),
+                values=tuple(tuple(float(v) for v in values[s]) for s in samples),
+                sensor=spec.sensor, scenario_name=cohort.arms[0].name)
+
+
+def run_population(spec: PopulationSpec, out: str | Path, *, client: Any = None,
+                   scheduler: str | None = None, n_workers: int | None = None,
+                   batch_size: int | None = None, progress: bool = False,
+                   on_batch: Callable[[Any], None] | None = None) -> Any:
+    """Run (or resume) a population trial into ``out`` (cohort engine, Parquet parts);
+    returns the cohort engine's RunStats."""
+    from preterm_lung_sim.cohort import engine, results
+
+    out = Path(out)
+    if any(a.ros for a in spec.arms):
+        raise ParameterError("ROS arms in a population trial are not implemented yet "
+                             "(use --policy module:Class; see docs/trials.md)")
+    results.prepare_output(out, spec)  # type: ignore[arg-type]  # duck-typed spec
+    done = results.done_ids(out)
+    stats = engine.RunStats(out=out, total_rows=spec.n_rows,
+                            done_before=len(done & set(range(spec.n_rows))))
+    remaining = spec.n_rows - stats.done_before
+    if remaining == 0:
+        return stats
+    start = time.perf_counter()
+    owned = client is None
+    ctx: Any = (engine.open_client(scheduler, n_workers) if owned
+                else contextlib.nullcontext(client))
+    with ctx as cl:
+        try:
+            cl.register_plugin(engine.WarmUp(ignore_sigint=owned))
+        except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on a worker
+            raise ParameterError(f"the Dask workers cannot load the model ({type(exc).__name__}: "
+                                 f"{exc}); every worker needs the project installed") from None
+        threads = engine._threads(cl)
+        stats.workers = threads
+        size = batch_size or engine.auto_batch_size(remaining, threads)
+        stats.batch_size = size
+        engine._submit_all(cl, plan(spec, done, size), spec, out, stats, threads, progress,
+                           on_batch, task=run_population_batch, types=_types())
+    stats.wall_s = time.perf_counter() - start
+    return stats
