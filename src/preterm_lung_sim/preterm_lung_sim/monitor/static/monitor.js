@@ -8,6 +8,7 @@
                    flow_ml_s: "#2ee59d", volume_ml: "#e8e8ff" };
   const TREND_COLORS = ["#e8e8ff", "#2ee59d", "#ff9f43", "#f4e04d"];
   const GAP_S = 0.3;          // blank band ahead of the sweep cursor
+  const GAP_LINE_S = 0.25;    // samples further apart than this are not joined (lost ones)
   const TREND_MAX = 4096;
 
   const params = new URLSearchParams(location.search);
@@ -278,16 +279,20 @@
           ctx.font = (12 * dpr) + "px sans-serif";
         }
         ctx.strokeStyle = color; ctx.beginPath();
-        let prevX = null;
+        let prevX = null, prevT = null;
+        const gapS = n > 1 ? Math.max(GAP_LINE_S, 4 * (this.t[n - 1] - this.t[0]) / (n - 1))
+          : GAP_LINE_S;
         for (let i = 0; i < n; i++) {
           const t = this.t[i];
+          const gap = prevT !== null && t - prevT > gapS;  // samples missing: no line
+          prevT = t;
           if (sweep && t < now - W + GAP_S) continue;
           const frac = sweep ? (((t % W) + W) % W) / W : (t - (now - W)) / W;
           const x = labelW + frac * plotW;
           const val = vals[i];
           if (val === null) { prevX = null; continue; }
           const yy = y(val);
-          if (prevX === null || x < prevX) ctx.moveTo(x, yy); else ctx.lineTo(x, yy);
+          if (prevX === null || x < prevX || gap) ctx.moveTo(x, yy); else ctx.lineTo(x, yy);
           prevX = x;
         }
         ctx.stroke();
@@ -374,7 +379,8 @@
     if (msg.mode === "bag") {
       state.bag = msg.bag;
       $("bag-bar").hidden = false;
-      $("bag-name").textContent = msg.bag.bag;
+      $("bag-name").textContent = msg.bag.bag.replace(/\/+$/, "").split("/").pop();
+      $("bag-name").title = msg.bag.bag;
       $("bag-breaths").textContent = String(msg.bag.breaths);
       $("bag-ttf").textContent = msg.bag.ttf_hours === null ? "no failure" :
         msg.bag.ttf_hours.toFixed(4) + " h" + (msg.bag.ttf_uncertain ? " (uncertain)" : "");
@@ -398,8 +404,7 @@
     b.setStatus(msg.status);
     $("bag-time").textContent = fmt(msg.t_s, 2) + " s (" + fmt(msg.t_s / 3600, 4) + " h)" +
       (msg.breath ? " · breath " + msg.breath.breaths_so_far + " of " + state.bag.breaths : "");
-    const s = $("bag-slider");
-    if (document.activeElement !== s) s.value = msg.t_s;
+    if (state.seekWanted === null) $("bag-slider").value = msg.t_s;
   }
 
   function onMessage(ev) {
