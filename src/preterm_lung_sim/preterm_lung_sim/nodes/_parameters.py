@@ -60,6 +60,15 @@ def _node_descriptor(spec: c.ParamSpec) -> ParameterDescriptor:
     return desc
 
 
+def check_node_value(spec: c.ParamSpec, value: Any) -> Any:
+    """A node parameter value checked by the contract; a non-number for a double is
+    reported as such (not as "outside the allowed range")."""
+    if spec.type == "double" and c.to_number(value) is None:
+        raise ParameterError(f"parameter '{spec.name}' = {value!r} is not a number "
+                             f"(allowed {spec.allowed()})")
+    return spec.check(value)
+
+
 def check_model_value(name: str, value: Any) -> Any:
     """A model parameter value, numbers coerced as the contract says."""
     if isinstance(value, str) and _model_type(name) in (float, int):
@@ -86,7 +95,7 @@ class NodeParameters:
             if name not in known_model:
                 raise ParameterError(f"unknown parameter '{name}' (see `ros2 param list` or "
                                      "README 'For ROS users')")
-        node_values = {spec.name: spec.check(node_given.get(spec.name, spec.default))
+        node_values = {spec.name: check_node_value(spec, node_given.get(spec.name, spec.default))
                        for spec in c.PATIENT_PARAMETERS}
         model = {name: check_model_value(name, v) for name, v in model_given.items()}
         scen_name, preset = node_values["scenario"], node_values["preset"]
@@ -140,7 +149,7 @@ class NodeParameters:
             if spec is not None:
                 if spec.start_only:
                     raise ParameterError(f"parameter '{name}' can only be set at start")
-                node[name] = spec.check(value)
+                node[name] = check_node_value(spec, value)
             elif name in self.model_names:
                 if value is None:
                     raise ParameterError(f"parameter '{name}' cannot be undeclared")

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Collection
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.signals import SignalHandlerOptions
 
+from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.model.params import ParameterError
 
 N = TypeVar("N")
@@ -72,13 +74,17 @@ def _matches(pattern: str, fq_name: str) -> bool:
     return re.fullmatch(regex, fq_name) is not None
 
 
-def parameter_file_warnings(args: list[str], fq_name: str) -> list[str]:
-    """Warnings for ``--params-file`` files that give this node nothing.
+@dataclass(frozen=True)
+class ParameterFile:
+    """One readable ``--params-file``: what it gives this node, and its entries' names."""
 
-    rcl silently applies no parameters from an empty file, a ``/**: {}`` file or
-    a file addressed to another node; the node then runs on its defaults.  The
-    node keeps that behaviour (a file may serve several nodes) but says so.
-    """
+    path: str
+    mine: dict[str, Any]  # the ros__parameters of the entries matching the node (merged)
+    entries: tuple[str, ...]
+
+
+def parameter_files(args: list[str], fq_name: str) -> list[ParameterFile]:
+    """The readable ``--params-file`` files of ``args`` as seen by node ``fq_name``."""
     import yaml
 
     files = [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--params-file"]
@@ -90,12 +96,37 @@ def parameter_file_warnings(args: list[str], fq_name: str) -> list[str]:
         except (OSError, ValueError, yaml.YAMLError):
             continue  # rcl has already refused an unreadable file
         entries = doc if isinstance(doc, dict) else {}
-        mine = [body for key, body in entries.items() if _matches(str(key), fq_name)]
-        if not any(isinstance(b, dict) and b.get("ros__parameters") for b in mine):
-            names = ", ".join(map(str, entries)) or "none"
-            out.append(f"parameter file {path} has no parameters for {fq_name} "
-                       f"(entries: {names}): running on defaults")
+        mine: dict[str, Any] = {}
+        for key, body in entries.items():
+            if _matches(str(key), fq_name) and isinstance(body, dict) \
+                    and isinstance(body.get("ros__parameters"), dict):
+                mine.update(body["ros__parameters"])
+        out.append(ParameterFile(path, mine, tuple(map(str, entries))))
     return out
+
+
+def parameter_file_warnings(args: list[str], fq_name: str) -> list[str]:
+    """Warnings for ``--params-file`` files that give this node nothing.
+
+    rcl silently applies no parameters from an empty file, a ``/**: {}`` file or
+    a file addressed to another node; the node then runs on its defaults.  The
+    node keeps that behaviour (a file may serve several nodes) but says so.
+    """
+    return [f"parameter file {f.path} has no parameters for {fq_name} "
+            f"(entries: {', '.join(f.entries) or 'none'}): running on defaults"
+            for f in parameter_files(args, fq_name) if not f.mine]
+
+
+def scenario_label(name: str, args: list[str], fq_name: str,
+                   node_parameters: Collection[str]) -> str:
+    """The scenario's name for the log and the recording: a default scenario whose model
+    parameters come from parameter files (``--params-file config/low_cw.yaml``, what
+    the launch files' ``params_file`` passes) is named by those files."""
+    if name != "default":
+        return name
+    files = [f.path for f in parameter_files(args, fq_name)
+             if any(k not in node_parameters and not c.is_standard(k) for k in f.mine)]
+    return " + ".join(files) if files else name
 
 
 def spin_in_thread(executor: Any, node: Any, stopped: Callable[[], bool],

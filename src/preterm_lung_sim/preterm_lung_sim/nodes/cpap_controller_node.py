@@ -22,6 +22,9 @@ loop is closed at the breath boundary whatever the wall-clock latency.  A
 
 from __future__ import annotations
 
+from . import _interrupt  # noqa: F401  (first: Ctrl-C during the imports below exits quietly)
+
+# isort: split
 import sys
 from typing import Any
 

@@ -11,6 +11,10 @@ while the main thread runs the simulation loop.
 
 from __future__ import annotations
 
+from . import _interrupt  # noqa: F401  (first: Ctrl-C during the imports below exits quietly)
+
+# isort: split
+import dataclasses
 import os
 import signal
 import sys
@@ -42,7 +46,13 @@ from preterm_lung_sim.runner.runner import OK, WARN, DiagnosticReport, PatientRu
 from . import _messages as m
 from . import _qos
 from ._parameters import NodeParameters
-from ._startup import create_node, init_rclpy, parameter_file_warnings, spin_in_thread
+from ._startup import (
+    create_node,
+    init_rclpy,
+    parameter_file_warnings,
+    scenario_label,
+    spin_in_thread,
+)
 
 GIL_SWITCH_S = 0.0005  # let the executor thread in quickly when r = 0
 
@@ -50,10 +60,16 @@ GIL_SWITCH_S = 0.0005  # let the executor thread in quickly when r = 0
 class PatientNode(Node):
     """The virtual patient node (see the module docstring)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, argv: list[str] | None = None, **kwargs: Any) -> None:
         super().__init__(c.PATIENT_NODE_NAME,
                          automatically_declare_parameters_from_overrides=True, **kwargs)
         self.parameters = NodeParameters.from_node(self)  # ParameterError: exit 2 in main()
+        self.argv = list(argv if argv is not None else sys.argv)
+        scenario = self.parameters.scenario
+        label = scenario_label(scenario.name, self.argv, self.get_fully_qualified_name(),
+                               c.PATIENT_PARAM_BY_NAME)
+        if label != scenario.name:  # e.g. --params-file config/low_cw.yaml, not "default"
+            self.parameters.scenario = dataclasses.replace(scenario, name=label)
         for name, (value, descriptor) in self.parameters.declarations().items():
             if self.has_parameter(name):
                 self.undeclare_parameter(name)
@@ -255,12 +271,12 @@ def main(args: list[str] | None = None) -> int:
     node: PatientNode | None = None
     thread: threading.Thread | None = None
     try:
-        node = create_node(PatientNode, "patient", (RecordingError,), probe=c.PATIENT_NODE_NAME)
+        node = create_node(lambda: PatientNode(argv=args), "patient", (RecordingError,),
+                           probe=c.PATIENT_NODE_NAME)
         if node is None:
             return 2
         runner = node.runner
-        for warning in parameter_file_warnings(list(args if args is not None else sys.argv),
-                                               node.get_fully_qualified_name()):
+        for warning in parameter_file_warnings(node.argv, node.get_fully_qualified_name()):
             node.get_logger().warning(warning)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: runner.request_stop())
