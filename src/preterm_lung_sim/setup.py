@@ -64,6 +64,7 @@ setup(
             "fixed_controller = preterm_lung_sim.nodes.reference_controllers:fixed_main",
             "threshold_controller = preterm_lung_sim.nodes.reference_controllers:threshold_main",
             "pi_controller = preterm_lung_sim.nodes.reference_controllers:pi_main",
+            "policy_node = preterm_lung_sim.nodes.policy_node:main",
         ],
     },
 )

@@ -1,0 +1,90 @@
+"""``policy_node``: any controller class of the protocol, over ROS, in lockstep.
+
+::
+
+    ros2 run preterm_lung_sim policy_node --ros-args \\
+        -p policy:=my_pkg.my_module:MyController -p policy_params:="kp=100,ki=0.1"
+
+``policy`` is ``package.module:Class`` (importable on the node's PYTHONPATH) or
+a reference name (none, fixed, threshold, pi, vt_drop); ``policy_params`` is
+``name=value,...`` (the class's validated parameters).  The class is built and
+``reset`` once at start, then ``decide`` is called on every ``breath`` message
+with the same ``truth`` observation the in-process loop gives
+(:func:`preterm_lung_sim.control.loop.truth_observation`), its command is
+published on ``cpap_pressure`` / ``larynx_resistance``, and ``breath_ack`` follows
+(:class:`~.lockstep.LockstepController`): the same commands at the same breath
+ends as :func:`preterm_lung_sim.control.loop.run_policy`.
+
+A bad ``policy`` or parameter stops the node at start: exit code 2, one line.
+The ``device`` observation over ROS (its own topic and message) is not
+implemented yet: a class that reads only ``device`` is refused at start.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from rcl_interfaces.msg import ParameterDescriptor
+
+from preterm_lung_msgs.msg import BreathMetrics
+from preterm_lung_sim.control.loop import truth_observation
+from preterm_lung_sim.control.protocol import (
+    Context,
+    PolicyParameterError,
+    as_command,
+    load_controller,
+    observations_of,
+)
+from preterm_lung_sim.model.breath_loop import METRIC_NAMES
+
+from .lockstep import LockstepController, run_controller
+
+NODE_NAME = "policy_node"
+
+
+class PolicyNode(LockstepController):
+    """A controller class (``policy``) as a lockstep node."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
+        spec = overrides.get("policy", "")
+        params = overrides.get("policy_params", "")
+        if not isinstance(spec, str) or not spec:
+            raise PolicyParameterError("parameter 'policy' is required: package.module:Class "
+                                       "or a reference name")
+        if not isinstance(params, str):
+            raise PolicyParameterError(f"parameter 'policy_params' = {params!r}: must be text "
+                                       "('name=value,...')")
+        self.controller = load_controller(spec, params)
+        if "truth" not in observations_of(self.controller):
+            raise PolicyParameterError(f"policy {spec!r} reads only device observations; the "
+                                       "device topics over ROS are not implemented yet")
+        for name, value, text in (("policy", spec, "package.module:Class or a reference"),
+                                  ("policy_params", params, "name=value,... of the class")):
+            self.declare_parameter(name, value, ParameterDescriptor(description=text,
+                                                                    read_only=True),
+                                   ignore_override=True)
+        self.controller.reset(Context(observation="truth", infant=self.get_name()))
+        self.get_logger().info(f"policy {spec} {getattr(self.controller, 'params', '')} "
+                               "(observation truth)")
+
+    def on_breath(self, msg: BreathMetrics) -> None:
+        obs = truth_observation({name: getattr(msg, name) for name in METRIC_NAMES})
+        command = as_command(self.controller.decide(obs))
+        if command is None:
+            return
+        if command.cpap_cmh2o is not None:
+            self.publish_cpap(command.cpap_cmh2o)
+        if command.larynx_resistance_cmh2o_s_l is not None:
+            self.publish_larynx_resistance(command.larynx_resistance_cmh2o_s_l)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point ``policy_node``."""
+    return run_controller(PolicyNode, args, NODE_NAME, (PolicyParameterError,))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

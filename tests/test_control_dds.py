@@ -1,0 +1,105 @@
+"""One controller class, in process and over DDS (policy_node, lockstep): the same commands
+and the same TTF.  Runs ``preterm-lung trial`` on one short smoke scenario (domains 214-215)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import textwrap
+from pathlib import Path
+
+import pytest
+from conftest import REPO, WS_INSTALL, ProcessGroup
+
+pytestmark = pytest.mark.ros
+
+CLI = REPO / ".venv" / "bin" / "preterm-lung"
+POLICY_NODE = WS_INSTALL / "preterm_lung_sim" / "lib" / "preterm_lung_sim" / "policy_node"
+SCENARIO = "high_cw_s11"
+HORIZON_H = 0.3
+
+USER = '''
+from preterm_lung_sim.control import Command
+
+class StepDown:
+    """CPAP 6 once F_rec,EI < 0.95, then 1 cmH2O less every 30 breaths down to 4;
+    the larynx braked (R_u,m 40) on the first breath."""
+    PARAMETERS = {"start_cmh2o": (6.0, 0.0, 30.0, False)}
+
+    def __init__(self, start_cmh2o=6.0):
+        self.start = start_cmh2o
+
+    def reset(self, context):
+        self.level, self.on_at, self.n = None, None, 0
+
+    def decide(self, obs):
+        self.n += 1
+        if self.n == 1:
+            return Command(larynx_resistance_cmh2o_s_l=40.0)
+        if self.level is None:
+            if obs["f_rec_ei"] < 0.95:
+                self.level, self.on_at = self.start, self.n
+                return self.level
+            return None
+        if self.level > 4.0 and (self.n - self.on_at) % 30 == 0:
+            self.level -= 1.0
+            return self.level
+        return None
+'''
+
+
+def test_policy_class_in_process_equals_policy_node_over_dds(ros_env: dict[str, str],
+                                                             tmp_path: Path) -> None:
+    from preterm_lung_sim.control import load_controller
+    from preterm_lung_sim.control.loop import run_policy
+    from preterm_lung_sim.trial.suite import load_suite
+
+    assert POLICY_NODE.is_file(), "policy_node is not installed (scripts/setup.sh)"
+    pkg = tmp_path / "lib" / "my_ctl"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(textwrap.dedent(USER))
+    env = {**ros_env, "PYTHONPATH": f"{tmp_path / 'lib'}{os.pathsep}"
+                                    f"{ros_env.get('PYTHONPATH', '')}"}
+    out = tmp_path / "trial"
+    cmd = [str(CLI), "trial", "--controller",
+           f"{POLICY_NODE} --ros-args -p policy:=my_ctl:StepDown -p policy_params:=start_cmh2o=6",
+           "--label", "stepdown", "--suite", "smoke", "--scenarios", SCENARIO,
+           "--max-horizon-h", str(HORIZON_H), "--references", "", "--out", str(out),
+           "--no-progress", "--base-domain-id", "214", "--domain-span", "2"]
+    with ProcessGroup(env=env) as pg:
+        proc = pg.start(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr
+    card = json.loads((out / "scorecard.json").read_text())
+    over_dds = next(r for r in card["scenarios"] if r["name"] == SCENARIO)["results"]["stepdown"]
+    assert over_dds["lockstep"] and over_dds["fault"] is None
+
+    import sys
+    sys.path.insert(0, str(tmp_path / "lib"))
+    try:
+        ctl = load_controller("my_ctl:StepDown", "start_cmh2o=6")
+    finally:
+        sys.path.remove(str(tmp_path / "lib"))
+    scen = next(s for s in load_suite("smoke").scenarios if s.name == SCENARIO)
+    local = run_policy(ctl, scen.resolved(), horizon_s=HORIZON_H * 3600.0)
+    cpap = local.cpap_commands
+    assert len(cpap) >= 3  # on, and stepped down at least twice within the horizon
+    assert over_dds["ttf_s"] == local.outcome.ttf_s
+    assert over_dds["commands_applied"] == len(local.commands)
+    assert over_dds["cpap_onset_s"] == pytest.approx(cpap[0][0], abs=1e-6)
+    assert over_dds["cpap_max_cmh2o"] == 6.0
+    span = local.outcome.ttf_s or HORIZON_H * 3600.0
+    from preterm_lung_sim.trial.population import pressure_endpoints
+
+    ptp = pressure_endpoints(cpap, 0.0, span)["pressure_time_product_cmh2o_h"]
+    assert over_dds["pressure_time_product_cmh2o_h"] == pytest.approx(ptp, abs=1e-4)
+
+
+def test_policy_node_bad_parameter_is_one_line(ros_env: dict[str, str]) -> None:
+    done = subprocess.run([str(POLICY_NODE), "--ros-args", "-p", "policy:=threshold",
+                           "-p", "policy_params:=trigger_frec=3"], env=ros_env,
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 2
+    assert "'trigger_frec' = 3 is outside the allowed range (0, 1]" in done.stderr
+    assert "Traceback" not in done.stderr
