@@ -60,8 +60,10 @@ def export_patient(spec: Any, patient_id: int) -> str:
     header = (f"# cohort {spec.name}, patient {patient_id}: arm {arm.name} "
               f"({arm.describe()}), sample {sample}\n"
               "# run: preterm-lung simulate THIS_FILE (the horizon is the arm's)\n")
-    document = {"name": f"{spec.name}_{patient_id}", "horizon_h": arm.max_hours,
-                "parameters": nested}
+    document: dict[str, Any] = {"name": f"{spec.name}_{patient_id}",
+                                "horizon_h": arm.max_hours, "parameters": nested}
+    if arm.events:
+        document["events"] = [e.to_mapping() for e in arm.events]
     return header + yaml.safe_dump(document, sort_keys=False)
 
 

@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from preterm_lung_sim.interface.scenario import Scenario
+from preterm_lung_sim.interface.scenario import Event, Scenario
 from preterm_lung_sim.model import breath_loop as bl
 from preterm_lung_sim.model.params import ParameterError, PatientParams, params_from_mapping
 from preterm_lung_sim.model.patient import SolverError
@@ -60,6 +60,7 @@ class Batch:
     patient_ids: tuple[int, ...]
     sample_indices: tuple[int, ...]
     values: tuple[tuple[float, ...], ...]
+    events: tuple[Event, ...] = ()  # the arm's scenario timeline
 
 
 def _one_line(exc: BaseException) -> str:
@@ -67,8 +68,8 @@ def _one_line(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
-def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
-                ) -> dict[str, Any]:
+def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float,
+                events: tuple[Event, ...] = ()) -> dict[str, Any]:
     """One virtual patient on the one loop to failure or ``max_hours``; its outcome columns."""
     start = time.perf_counter()
     cpu_start = time.process_time()
@@ -81,7 +82,8 @@ def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
     }
     try:
         params = params_from_mapping(sampled, base) if sampled else base
-        outcome, metrics = run_batch_of(Scenario("cohort", params), max_hours=max_hours)
+        outcome, metrics = run_batch_of(Scenario("cohort", params, events=events),
+                                       max_hours=max_hours)
     except ParameterError as exc:
         row.update(status="invalid", message=_one_line(exc))
     except SolverError as exc:
@@ -113,7 +115,7 @@ def run_batch(batch: Batch) -> dict[str, list[Any]]:
     for pid, sample, values in zip(batch.patient_ids, batch.sample_indices, batch.values,
                                    strict=True):
         sampled = dict(zip(batch.parameter_names, values, strict=True))
-        row = run_patient(batch.base, sampled, batch.max_hours)
+        row = run_patient(batch.base, sampled, batch.max_hours, batch.events)
         row.update(patient_id=pid, arm=batch.arm, sample_index=sample, worker=worker)
         for key in RESULT_COLUMNS:
             columns[key].append(row[key])

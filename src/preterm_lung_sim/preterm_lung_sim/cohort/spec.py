@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from preterm_lung_sim.interface.scenario import Event, load_scenario
 from preterm_lung_sim.model.params import (
     ParameterError,
     PatientParams,
@@ -99,10 +100,16 @@ class Arm:
     overrides: dict[str, Any]
     max_hours: float
     base: PatientParams = field(compare=False, repr=False)
+    #: the base scenario's timeline (scenario files), applied to every patient of the arm
+    events: tuple[Event, ...] = field(default=(), compare=False, repr=False)
 
     def describe(self) -> str:
-        what = (f"Table 5 {self.scenario} ({TABLE5[self.scenario].describe()})"
-                if self.scenario else f"preset {self.preset}")
+        if self.scenario in TABLE5:
+            what = f"Table 5 {self.scenario} ({TABLE5[self.scenario].describe()})"
+        else:
+            what = f"scenario {self.scenario}" if self.scenario else f"preset {self.preset}"
+        if self.events:
+            what += f", {len(self.events)} events"
         if self.variant:
             what += f", {self.variant} f"
         if self.overrides:
@@ -116,6 +123,7 @@ class Arm:
     def as_dict(self) -> dict[str, Any]:
         return {"name": self.name, "scenario": self.scenario, "preset": self.preset,
                 "variant": self.variant, "overrides": flatten(self.overrides),
+                "events": [e.to_mapping() for e in self.events],
                 "max_hours": self.max_hours}
 
 
@@ -126,13 +134,16 @@ def _arm(name: str, body: Any, default_hours: float, where: str) -> Arm:
     scenario = body.pop("scenario", None)
     preset = body.pop("preset", None)
     variant = body.pop("variant", None)
-    hours = _hours(f"{where}.max_hours", body.pop("max_hours", default_hours))
+    hours_given = body.pop("max_hours", None)
     if (scenario is None) == (preset is None):
-        raise ParameterError(f"{where}: give exactly one of 'scenario' (s1..s14) or 'preset'")
+        raise ParameterError(f"{where}: give exactly one of 'scenario' (s1..s14 or a "
+                             "scenario file) or 'preset'")
     if variant is not None and variant not in VARIANTS:
         raise ParameterError(f"{where}.variant = {variant!r}: must be one of "
                              f"{', '.join(VARIANTS)}")
     overrides = body
+    events: tuple[Event, ...] = ()
+    hours = _hours(f"{where}.max_hours", default_hours if hours_given is None else hours_given)
     for name_ in flatten(overrides):
         if name_ in ("cohort", "arms", "distributions"):
             raise ParameterError(f"{where}: unexpected key '{name_}'")
@@ -140,10 +151,14 @@ def _arm(name: str, body: Any, default_hours: float, where: str) -> Arm:
         if scenario is not None:
             key = str(scenario).lower()
             key = f"s{key}" if key.isdigit() else key
-            if key not in TABLE5:
-                raise ParameterError(f"scenario = {scenario!r}: must be a Table 5 row s1..s14")
-            scenario = key
-            base = scenario_params(TABLE5[key], variant or "constant", overrides or None)
+            if key in TABLE5:
+                scenario = key
+                base = scenario_params(TABLE5[key], variant or "constant", overrides or None)
+            else:  # a scenario file: its parameters, events and horizon (one infant)
+                resolved = load_scenario(str(scenario), flatten(overrides), variant=variant)
+                scenario, base, events = str(scenario), resolved.params, resolved.events
+                if hours_given is None and resolved.horizon_s:
+                    hours = resolved.horizon_s / 3600.0
         else:
             if not isinstance(preset, str) or not preset or "/" in preset:
                 raise ParameterError(f"preset = {preset!r}: must be a config name "
@@ -159,7 +174,7 @@ def _arm(name: str, body: Any, default_hours: float, where: str) -> Arm:
     except ParameterError as exc:
         raise ParameterError(f"{where}: {exc}") from None
     return Arm(name=name, scenario=scenario, preset=preset, variant=variant,
-               overrides=overrides, max_hours=hours, base=base)
+               overrides=overrides, max_hours=hours, base=base, events=events)
 
 
 def _distributions(body: Any, where: str) -> dict[str, Distribution]:

@@ -72,6 +72,11 @@ class Event:
     kind: str  # one of EVENT_KINDS
     value: Any  # seconds, {name: value}, or a command value
 
+    def to_mapping(self) -> dict[str, Any]:
+        """The event as a scenario file writes it (``{at_s: 120, apnea_s: 20}``)."""
+        value = dict(self.value) if self.kind == "set" else self.value
+        return {"at_s": self.at_s, self.kind: value}
+
     def describe(self) -> str:
         if self.kind == "apnea_s":
             what = f"apnea of {self.value:g} s"
