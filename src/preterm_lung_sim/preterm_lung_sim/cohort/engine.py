@@ -81,6 +81,7 @@ def plan_batches(spec: CohortSpec, done: set[int], batch_size: int) -> Iterator[
             samples = todo[i:i + batch_size]
             yield Batch(
                 arm=arm.name, base=arm.base, max_hours=arm.max_hours, parameter_names=names,
+                events=arm.events,
                 patient_ids=tuple(a * spec.patients + s for s in samples),
                 sample_indices=tuple(samples),
                 values=tuple(tuple(float(v) for v in arm_values[s]) for s in samples))
