@@ -378,3 +378,31 @@ def test_cli_errors_are_one_line(args: list[str], words: str) -> None:
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert words in lines[-1] and "Traceback" not in out.stderr, out.stderr
+
+
+# ------------------------------------------------------------------ Foxglove
+def test_shipped_foxglove_layout_is_generated_and_names_real_fields() -> None:
+    from preterm_lung_sim.monitor.foxglove_relay import LAYOUT_PATH, patient_layout
+    from preterm_lung_sim.recording.definitions import message_text
+
+    shipped = (REPO / LAYOUT_PATH).read_text()
+    assert shipped == patient_layout(), f"regenerate {LAYOUT_PATH} with patient_layout()"
+    fields = {"/state": message_text(c.RESPIRATORY_STATE),
+              "/breath": message_text(c.BREATH_METRICS)}
+    paths = [p["value"] for p in _walk_paths(json.loads(shipped))]
+    assert len(paths) >= 8
+    for path in paths:
+        topic, field = path.split(".", 1)
+        assert f" {field}" in fields[topic], path
+
+
+def _walk_paths(node: Any) -> Iterator[dict[str, Any]]:
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key == "paths":
+                yield from value
+            else:
+                yield from _walk_paths(value)
+    elif isinstance(node, list):
+        for item in node:
+            yield from _walk_paths(item)

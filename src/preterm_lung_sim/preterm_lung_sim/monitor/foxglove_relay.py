@@ -11,6 +11,7 @@ patient's clock (``Capability.Time``), so Foxglove's plots run on simulated time
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from typing import Any
@@ -71,3 +72,59 @@ class FoxgloveRelay:
         for channel in list(self.channels.values()):
             channel.close()
         self.server.stop()
+
+
+#: The shipped layout (Foxglove: Layout -> Import from file): this function's output.
+LAYOUT_PATH = "config/foxglove/patient_layout.json"
+
+
+def patient_layout(namespace: str = "/") -> str:
+    """A Foxglove layout of one bed, built with the SDK's own layout model (JSON text).
+
+    Left, the waveforms of ``state`` over the last 15 s of simulated time (header
+    stamps): P_ao / P_A / P_pl, flow, volume; right, the per-breath trends of
+    ``breath`` over the run (EELV and V_T, F_rec,EI, applied CPAP) and the last breath.
+    """
+    import foxglove.layouts as fl
+
+    from .view import NUMERIC_LABELS, WAVE_LABELS, WINDOW_S, resolve, unit_of
+
+    state, breath = resolve(namespace, "state"), resolve(namespace, "breath")
+
+    def series(topic: str, field: str, label: str) -> Any:
+        return fl.PlotSeries(value=f"{topic}.{field}", label=label, enabled=True,
+                             timestamp_method="headerStamp")
+
+    def plot(title: str, paths: list[Any], window_s: float | None) -> Any:
+        config = fl.PlotConfig(paths=paths, show_legend=True, legend_display="top",
+                               show_x_axis_labels=True, show_y_axis_labels=True,
+                               x_axis_val="timestamp", is_synced=window_s is not None)
+        if window_s is not None:
+            config.following_view_width = window_s
+        return fl.PlotPanel(title=title, config=config)
+
+    def label(field: str, names: dict[str, str]) -> str:
+        return f"{names[field]} ({unit_of(field)})"
+
+    waves = [plot("Pressures (cmH2O)", [series(state, f, WAVE_LABELS[f]) for f in
+                                        ("p_ao_cmh2o", "p_a_cmh2o", "p_pl_cmh2o")], WINDOW_S),
+             plot(label("flow_ml_s", WAVE_LABELS), [series(state, "flow_ml_s", "Flow")],
+                  WINDOW_S),
+             plot(label("volume_ml", WAVE_LABELS), [series(state, "volume_ml", "Volume")],
+                  WINDOW_S)]
+    trends = [plot("EELV and V_T (ml)", [series(breath, "eelv_ml", "EELV"),
+                                         series(breath, "tidal_volume_ml", "V_T")], None),
+              plot(label("f_rec_ei", NUMERIC_LABELS), [series(breath, "f_rec_ei", "F_rec,EI")],
+                   None),
+              plot("CPAP applied (cmH2O)", [series(breath, "p_ao_cmh2o", "CPAP")], None),
+              fl.RawMessagesPanel(title="Last breath",
+                                  config=fl.RawMessagesConfig(topic_path=breath))]
+
+    def column(panels: list[Any]) -> Any:
+        return fl.SplitContainer(direction="column",
+                                 items=[fl.SplitItem(content=p) for p in panels])
+
+    layout = fl.Layout(content=fl.SplitContainer(direction="row", items=[
+        fl.SplitItem(proportion=3, content=column(waves)),
+        fl.SplitItem(proportion=2, content=column(trends))]))
+    return json.dumps(json.loads(layout.to_json()), indent=2) + "\n"
