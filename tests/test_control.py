@@ -77,19 +77,26 @@ def test_bad_controller_is_one_line(user_module: str, spec: str, params: str | N
     assert "\n" not in str(info.value)
 
 
-def test_truth_loop_equals_the_patient_loop() -> None:
-    """run_policy (Engine, one breath per step) = the lead's per-breath Patient loop."""
-    from preterm_lung_sim.trial.policies import run_in_process
+def test_truth_loop_equals_the_batch_loop_and_the_core_trigger() -> None:
+    """run_policy (one breath per step): 'none' = run_batch bit for bit; 'threshold' at
+    F_rec,EI < 0.9 = the core's own CPAP trigger (Table 5 s11), command for command."""
+    from preterm_lung_sim.model import breath_loop as bl
+    from preterm_lung_sim.runner.engine import BreathCollector, run_batch
     from preterm_lung_sim.trial.suite import load_suite
 
     scen = next(s for s in load_suite("smoke").scenarios if s.name == "high_cw_s11")
     horizon = 0.35 * 3600.0
-    for name in ("none", "threshold"):
-        result = run_policy(make_policy(name), scen.resolved(), horizon_s=horizon)
-        patient, cmds = run_in_process(make_policy(name), scen.patient_params(), horizon)
-        assert result.outcome.ttf_s == patient.failure_time_s, name
-        assert result.cpap_commands == cmds, name
-    assert result.outcome.ttf_s is None and result.cpap_commands == [(1002.0, 5.0)]
+    collector = BreathCollector()
+    none = run_policy(make_policy("none"), scen.resolved(), horizon_s=horizon,
+                      sinks=[collector])
+    _, reference = run_batch(scen.resolved(), max_hours=horizon / 3600.0)
+    assert (collector.metrics == reference).all() and none.cpap_commands == []
+    result = run_policy(make_policy("threshold"), scen.resolved(), horizon_s=horizon)
+    core, metrics = run_batch(load_scenario("s11"), max_hours=horizon / 3600.0)
+    onset = core.cpap_start_s
+    assert result.cpap_commands == [(onset, 5.0)] == [(1002.0, 5.0)]
+    assert result.outcome.ttf_s is None and core.ttf_s is None
+    assert metrics[-1, bl.M_PAO] == 5.0
 
 
 def test_device_loop_commands_and_reset(user_module: str) -> None:

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from conftest import REPO
 
-from preterm_lung_sim.trial import policies
+from preterm_lung_sim.control import policies
+from preterm_lung_sim.control.loop import run_policy
+from preterm_lung_sim.control.protocol import PolicyParameterError
 from preterm_lung_sim.trial.score import BedData, cpap_trace, score_bed, time_gained
 from preterm_lung_sim.trial.suite import SuiteError, load_suite, parse_suite
 
@@ -158,26 +160,24 @@ def test_policies() -> None:
     assert out[:3] == [None] * 3  # not engaged above engage_frec
     assert all(3.0 <= v <= 8.0 for v in sent) and max(sent) == 8.0
     assert all(abs(b - a) <= 0.5 + 1e-9 for a, b in zip(sent, sent[1:], strict=False))
-    with pytest.raises(policies.PolicyParameterError, match="'trigger_frec' = 0 is outside"):
+    with pytest.raises(PolicyParameterError, match="'trigger_frec' = 0 is outside"):
         policies.make_policy("threshold", trigger_frec=0)
-    with pytest.raises(policies.PolicyParameterError, match="must not exceed"):
+    with pytest.raises(PolicyParameterError, match="must not exceed"):
         policies.make_policy("pi", cpap_min=9, cpap_max=8)
 
 
 def test_pi_beats_threshold_in_process() -> None:
     """The threshold policy is the paper's rule; the closed-loop design outlasts it (s11)."""
-    from preterm_lung_sim.model.patient import Patient
-    from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
+    from preterm_lung_sim.interface.scenario import load_scenario
+    from preterm_lung_sim.runner.engine import run_scenario
 
-    s = load_suite("smoke").scenarios[0]
-    params = s.patient_params()
-    th, _ = policies.run_in_process(policies.make_policy("threshold"), params, 4 * 3600.0)
-    core = Patient(scenario_params(TABLE5["s11"], "constant"))  # the core's own trigger
-    core.run(4.0)
-    assert th.failed and core.failed and th.failure_time_s == core.failure_time_s
-    pi, cmds = policies.run_in_process(policies.make_policy("pi"), params,
-                                       2 * (th.failure_time_s or 0.0))
-    assert not pi.failed and cmds and max(v for _, v in cmds) <= 8.0
+    scenario = load_suite("smoke").scenarios[0].resolved()
+    th = run_policy(policies.make_policy("threshold"), scenario, horizon_s=4 * 3600.0).outcome
+    core = run_scenario(load_scenario("s11"), max_hours=4.0)  # the core's own trigger
+    assert th.failed and core.failed and th.ttf_s == core.ttf_s
+    pi = run_policy(policies.make_policy("pi"), scenario, horizon_s=2 * (th.ttf_s or 0.0))
+    assert not pi.outcome.failed and pi.cpap_commands
+    assert max(v for _, v in pi.cpap_commands) <= 8.0
 
 
 @pytest.mark.parametrize(("args", "message"), [

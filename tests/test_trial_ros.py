@@ -45,12 +45,13 @@ def results(card: dict[str, Any], scenario: str = SCENARIO) -> dict[str, dict[st
 
 def batch_reference(policy: str, horizon_s: float) -> tuple[float | None, list[Any]]:
     """The same scenario in-process (no ROS), the policy closed breath by breath."""
-    from preterm_lung_sim.trial.policies import make_policy, run_in_process
+    from preterm_lung_sim.control.loop import run_policy
+    from preterm_lung_sim.control.policies import make_policy
     from preterm_lung_sim.trial.suite import load_suite
 
     scen = next(s for s in load_suite("smoke").scenarios if s.name == SCENARIO)
-    patient, cmds = run_in_process(make_policy(policy), scen.patient_params(), horizon_s)
-    return patient.failure_time_s, cmds
+    result = run_policy(make_policy(policy), scen.resolved(), horizon_s=horizon_s)
+    return result.outcome.ttf_s, result.cpap_commands
 
 
 @pytest.mark.slow

@@ -200,7 +200,7 @@ def options_from_args(args: argparse.Namespace) -> Any:
 def cmd_trial(args: argparse.Namespace) -> int:
     from preterm_lung_sim.cli.errors import CliError
     from preterm_lung_sim.trial.bed import TrialError
-    from preterm_lung_sim.trial.policies import PolicyParameterError
+    from preterm_lung_sim.control.protocol import PolicyParameterError
     from preterm_lung_sim.trial.runner import run_trial
     from preterm_lung_sim.trial.suite import SuiteError
 

@@ -191,10 +191,10 @@ class _Progress:
 
 def _initial_commands(scenario: TrialScenario) -> tuple[float, float]:
     """P_ao (cmH2O) and expiratory R_u,m (cmH2O s/L) the patient starts with."""
-    from preterm_lung_sim.model.patient import Patient
+    from preterm_lung_sim.runner.engine import CPAP, LARYNX, Engine
 
-    patient = Patient(scenario.patient_params())
-    return patient.p_ao_cmh2o, patient.larynx_resistance_cmh2o_s_l
+    commands = Engine(scenario.resolved()).commands
+    return commands[CPAP], commands[LARYNX]
 
 
 def _score(result: BedResult, scenario: TrialScenario, config: BedConfig | None = None,
