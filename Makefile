@@ -4,7 +4,7 @@ SHELL := /bin/bash
 VENV_PY := .venv/bin/python
 WITH_ROS := scripts/with_ros_env
 
-.PHONY: setup demo test test-fast lint typecheck gate reproduce bench
+.PHONY: setup demo test test-fast lint typecheck imports gate reproduce bench
 
 setup:
 	scripts/setup.sh
@@ -26,8 +26,12 @@ lint:
 typecheck: setup
 	$(WITH_ROS) .venv/bin/mypy
 
-# The developer gate .ci/run runs before the suite: ruff + mypy clean on src/.
-gate: setup lint typecheck
+# The floors (.importlinter): no import runs back up a floor.
+imports: setup
+	$(WITH_ROS) .venv/bin/lint-imports
+
+# The developer gate .ci/run runs before the suite: ruff, mypy clean on src/, the floors.
+gate: setup lint typecheck imports
 
 reproduce: setup
 	$(WITH_ROS) .venv/bin/preterm-lung reproduce --out docs/reproduction.md

@@ -40,7 +40,7 @@ from preterm_lung_msgs.msg import BreathMetrics, BreathWaveform, RespiratoryStat
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.recording.bag_writer import RecordingError
-from preterm_lung_sim.runner.recorder import NodeRecorder
+from preterm_lung_sim.recording.node_recorder import NodeRecorder
 from preterm_lung_sim.runner.runner import OK, WARN, DiagnosticReport, PatientRunner
 
 from . import _messages as m

@@ -11,15 +11,23 @@ the bag holds everything up to the failure and is readable.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 from preterm_lung_sim.interface import contract as c
-from preterm_lung_sim.recording.bag_writer import BagWriter, RecordingError
-from preterm_lung_sim.recording.qos import default_qos
+from preterm_lung_sim.interface.scenario import Scenario
+from preterm_lung_sim.runner.runner import PatientRunner, Settings
 
-if TYPE_CHECKING:
-    from preterm_lung_sim.nodes._parameters import NodeParameters
-    from preterm_lung_sim.runner.runner import PatientRunner
+from .bag_writer import BagWriter, RecordingError
+from .batch import run_metadata
+from .qos import default_qos
+
+
+class NodeParameters(Protocol):
+    """What the recorder reads of the node's parameters (``nodes._parameters``)."""
+
+    node_values: dict[str, Any]
+    scenario: Scenario
+    settings: Settings
 
 
 class NodeRecorder:
@@ -38,8 +46,6 @@ class NodeRecorder:
         path = str(parameters.node_values["record_path"])
         if not path:
             return None
-        from preterm_lung_sim.recording.batch import run_metadata
-
         scenario = parameters.scenario
         writer = BagWriter(path, metadata=run_metadata(
             scenario.params, "patient_node",
@@ -47,7 +53,7 @@ class NodeRecorder:
              "publish_mode": parameters.settings.publish_mode}))
         try:
             for spec in c.TOPICS:
-                if spec.name == "breath_ack" or (
+                if spec.name == "breath_ack" or spec.direction == "device" or (
                         spec.name == "breath_waveform"
                         and not parameters.settings.breath_waveforms):
                     continue
