@@ -7,6 +7,7 @@ prints it as ``preterm-lung COMMAND: error: ...`` and returns 2, no traceback.
 
 from __future__ import annotations
 
+from preterm_lung_sim.cohort.errors import CohortError
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.model.patient import SolverError
 from preterm_lung_sim.recording.bag_reader import BagError
@@ -19,7 +20,7 @@ class CliError(Exception):
 
 #: Exception types reported as one line (exit 2).
 USER_ERRORS: tuple[type[BaseException], ...] = (
-    CliError, ParameterError, SolverError, BagError, RecordingError)
+    CliError, ParameterError, SolverError, BagError, RecordingError, CohortError)
 
 
 def user_errors() -> tuple[type[BaseException], ...]:

@@ -34,12 +34,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from preterm_lung_sim.model.params import ParameterError
 
 from . import results
+from .errors import CohortError
 from .runner import Batch, run_batch, warm_up
 from .sampling import design
 from .spec import CohortSpec
@@ -126,7 +126,7 @@ def open_client(scheduler: str | None = None, n_workers: int | None = None,
         try:
             client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError) as exc:
-            raise ParameterError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+            raise CohortError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         try:
             yield client
         finally:
@@ -134,7 +134,7 @@ def open_client(scheduler: str | None = None, n_workers: int | None = None,
         return
     workers = n_workers or os.cpu_count() or 1
     if dashboard and importlib.util.find_spec("bokeh") is None:
-        raise ParameterError("--dashboard needs the 'bokeh' package (not installed: "
+        raise CohortError("--dashboard needs the 'bokeh' package (not installed: "
                              "pip install 'bokeh>=3.1')")
     if workers < 1:
         raise ParameterError(f"--workers = {workers}: must be at least 1")
@@ -187,7 +187,7 @@ def run_cohort(spec: CohortSpec, out: str | Path, *, client: Any = None,
         try:
             cl.register_plugin(WarmUp(ignore_sigint=owned))
         except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on a worker
-            raise ParameterError(f"the Dask workers cannot load the model ({type(exc).__name__}: "
+            raise CohortError(f"the Dask workers cannot load the model ({type(exc).__name__}: "
                                  f"{exc}); every worker needs the project installed") from None
         threads = _threads(cl)
         stats.workers = threads
@@ -262,17 +262,3 @@ def _take(it: Iterator[Any], n: int) -> list[Any]:
         except StopIteration:
             break
     return out
-
-
-def design_frame(spec: CohortSpec) -> Any:
-    """The sampled parameters per arm and sample index (pandas), for inspection."""
-    import pandas as pd
-
-    values = design(spec)
-    frames = []
-    for a, arm in enumerate(spec.arms):
-        frame = pd.DataFrame(spec.arm_values(a, values), columns=spec.parameter_names)
-        frame.insert(0, "sample_index", np.arange(spec.patients))
-        frame.insert(0, "arm", arm.name)
-        frames.append(frame)
-    return pd.concat(frames, ignore_index=True)

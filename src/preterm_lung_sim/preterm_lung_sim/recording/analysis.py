@@ -711,11 +711,3 @@ def _foreign_topics(bag: Bag) -> list[str]:
         if not known and base not in ANALYSED_TYPES:
             out.append(f"{topic} ({msgtype})")
     return out
-
-
-def _find(topics: dict[str, str], name: str) -> str | None:
-    """The recorded topic named ``name`` or ending in ``/name`` (namespaced patient)."""
-    if name in topics:
-        return name
-    matches = sorted(t for t in topics if t.endswith(name))
-    return matches[0] if matches else None

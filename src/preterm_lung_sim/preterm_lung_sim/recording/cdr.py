@@ -201,11 +201,6 @@ _PREFIX = (
 BODY_OFFSET = MESSAGE_PREFIX_SIZE + 4
 
 
-def record_size(msgtype: str) -> int:
-    """Bytes of one MCAP message record of ``msgtype`` (prefix + CDR)."""
-    return BODY_OFFSET + layout(msgtype).size
-
-
 def row_dtype(records: list[tuple[str, str]]) -> tuple[np.dtype, dict[str, int]]:
     """Structured dtype of consecutive message records.
 
