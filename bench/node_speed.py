@@ -19,6 +19,20 @@ Starts the installed ``patient_node`` (config/high_cw.yaml, all topics at
    applies to the chunk being waited for, whose sample is published at its due
    time, so 0-10 ms of the latency is that wait (expect ~U(0, 10) ms + DDS).
 
+4. ``closed_loop_*``: the closed loop of ``make demo`` (Table 5 s11: high C_w,
+   ``cpap_controller_node`` applying 5 cmH2O once F_rec,EI < 0.9, the
+   patient at ``real_time_factor:=0`` in lockstep, recording, a client on
+   ``breath`` and ``/diagnostics`` as the demo's monitor): simulated seconds
+   per wall second from the first breath to the failure.  Target: >= 100x.
+
+``--baseline-rev REV`` measures every part twice in the same run, in
+alternation: the package as committed at ``--current-rev`` (default HEAD)
+and the same package with the node files (``nodes/``) taken from REV, each
+extracted with ``git archive`` into a temporary directory and run as the
+executables run it (``main()`` of the node module), so a before/after of a
+node change is measured under the same load.  Without it the installed
+executables are measured.
+
 Run under the project environment (``make bench`` or
 ``scripts/with_ros_env .venv/bin/python bench/node_speed.py``).  The last line
 printed is one JSON object.
@@ -63,15 +77,53 @@ def patient_exe() -> Path:
     raise SystemExit("preterm_lung_sim not in AMENT_PREFIX_PATH: run under scripts/with_ros_env")
 
 
+class Build:
+    """Which code runs: the installed executables, or a package extracted from git."""
+
+    def __init__(self, label: str, package_dir: Path | None = None) -> None:
+        self.label = label
+        self.package_dir = package_dir  # contains preterm_lung_sim/ (None: installed)
+
+    def command(self, exe: str) -> list[str]:
+        if self.package_dir is None:
+            return [str(patient_exe().parent / exe)]
+        launcher = ("import sys; sys.path.insert(0, sys.argv.pop(1)); "
+                    f"from preterm_lung_sim.nodes.{exe} import main; sys.exit(main())")
+        return [sys.executable, "-c", launcher, str(self.package_dir)]
+
+
+def extract(rev: str, nodes_rev: str | None, into: Path) -> Path:
+    """``src/preterm_lung_sim/preterm_lung_sim`` at ``rev`` (with ``nodes/`` at ``nodes_rev``)."""
+    pkg = "src/preterm_lung_sim/preterm_lung_sim"
+    into.mkdir(parents=True)
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", rev, pkg], check=True,
+                             capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(into), "--strip-components=2"], input=archive,
+                   check=True)
+    if nodes_rev is not None:
+        nodes = into / "preterm_lung_sim" / "nodes"
+        for f in nodes.glob("*.py"):
+            f.unlink()
+        archive = subprocess.run(["git", "-C", str(REPO), "archive", nodes_rev, f"{pkg}/nodes"],
+                                 check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(into), "--strip-components=2"], input=archive,
+                       check=True)
+    return into
+
+
+INSTALLED = Build("installed")
+
+
 class Patient:
     """A patient_node process (own process group) plus a client node."""
 
-    def __init__(self, *params: str) -> None:
-        cmd = [str(patient_exe()), "--ros-args", "--params-file", str(CONFIG)]
+    def __init__(self, *params: str, build: Build = INSTALLED, config: Path = CONFIG) -> None:
+        cmd = [*build.command("patient_node"), "--ros-args", "--params-file", str(config)]
         for p in params:
             cmd += ["-p", p]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                      start_new_session=True)
+        self.others: list[subprocess.Popen] = []
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node("node_speed_bench", context=self.ctx)
@@ -109,13 +161,15 @@ class Patient:
         return (end[1] - start[1]) / (end[0] - start[0])
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)
+        for proc in (self.proc, *self.others):
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+        for proc in (self.proc, *self.others):
             try:
-                self.proc.wait(timeout=15)
+                proc.wait(timeout=15)
             except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
 
@@ -124,20 +178,21 @@ def pct(values: list[float] | np.ndarray, q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if len(values) else float("nan")
 
 
-def bench_rtf0(window: float) -> dict[str, float]:
+def bench_rtf0(window: float, builds: list[Build]) -> dict[str, float]:
     out: dict[str, float] = {}
     received = [0]
 
     def count(_msg: Any) -> None:
         received[0] += 1
 
-    for label in ("no_subscriber", "all_topics_subscribed", "recording"):
+    for label, build in [(lb, b) for lb in ("no_subscriber", "all_topics_subscribed",
+                                            "recording") for b in builds]:
         params = ["real_time_factor:=0.0"]
         tmp = None
         if label == "recording":
             tmp = tempfile.mkdtemp(prefix="node_speed_")
             params.append(f"record_path:={tmp}/bag")
-        p = Patient(*params)
+        p = Patient(*params, build=build)
         try:
             if label == "all_topics_subscribed":
                 for topic in ("alveolar_pressure", "pleural_pressure", "flow", "volume"):
@@ -155,12 +210,60 @@ def bench_rtf0(window: float) -> dict[str, float]:
                 import shutil
 
                 shutil.rmtree(tmp, ignore_errors=True)
-        out[f"rtf0_{label}"] = round(rtf, 1)
+        key = f"rtf0_{label}" + ("" if build.label in ("installed", "current")
+                                 else f"_{build.label}")
+        out[key] = round(rtf, 1)
         extra = (f" (the client took {rate:.0f} msg/s of the "
                  f"{rtf * 100 * 6:.0f}/s published; the rest is dropped for it, keep_last)"
                  if label == "all_topics_subscribed" else "")
-        print(f"real_time_factor 0, {label.replace('_', ' ')}: {rtf:.1f}x real time{extra}",
-              flush=True)
+        print(f"real_time_factor 0, {label.replace('_', ' ')} [{build.label}]: {rtf:.1f}x "
+              f"real time{extra}", flush=True)
+    return out
+
+
+def closed_loop_once(build: Build, bag: Path, max_sim_s: float) -> list[tuple[float, float, bool]]:
+    """One demo loop: (wall, breath end s, failed) of every breath the client received."""
+    # config/high_cw.yaml is Table 5 s11 without the core's trigger: the controller applies it
+    p = Patient("real_time_factor:=0.0", "stop_on_failure:=true", "breath_sync:=true",
+                f"record_path:={bag}", build=build)
+    breaths: list[tuple[float, float, bool]] = []
+    try:
+        p.others.append(subprocess.Popen(
+            [*build.command("cpap_controller_node"), "--ros-args", "-p", "trigger_frec:=0.9",
+             "-p", "cpap_cmh2o:=5.0", "-p", "use_sim_time:=true"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+
+        def on_breath(msg: BreathMetrics) -> None:
+            breaths.append((time.monotonic(), msg.start_time_s + msg.duration_s,
+                            bool(msg.failed)))
+        p.node.create_subscription(BreathMetrics, "breath", on_breath, _qos.BREATH_QOS)
+        p.spin_until(lambda: bool(breaths), 120.0, "the first breath")
+        p.spin_until(lambda: breaths[-1][2] or breaths[-1][1] >= max_sim_s, 3600.0, "the failure")
+    finally:
+        p.close()
+    return breaths
+
+
+def bench_closed_loop(builds: list[Build], max_sim_s: float) -> dict[str, float]:
+    """The demo's closed loop (see the module docstring, part 4)."""
+    import shutil
+
+    out: dict[str, float] = {}
+    tmp = Path(tempfile.mkdtemp(prefix="node_speed_loop_"))
+    try:
+        for i, build in enumerate(builds):
+            breaths = closed_loop_once(build, tmp / f"bag{i}", max_sim_s)
+            (w0, t0, _), (w1, t1, failed) = breaths[0], breaths[-1]
+            rtf = (t1 - t0) / (w1 - w0)
+            suffix = "" if build.label in ("installed", "current") else f"_{build.label}"
+            out[f"closed_loop_rtf{suffix}"] = round(rtf, 1)
+            out[f"closed_loop_ttf_s{suffix}"] = round(t1, 3) if failed else -1.0
+            out[f"closed_loop_breaths{suffix}"] = len(breaths)
+            print(f"closed loop (demo: s11, lockstep, recording, r = 0) [{build.label}]: "
+                  f"{len(breaths)} breaths, {'TTF' if failed else 'stopped at'} {t1:.0f} s, "
+                  f"{w1 - w0:.1f} s wall = {rtf:.1f}x real time", flush=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 
@@ -248,21 +351,58 @@ def main() -> None:
     ap.add_argument("--window", type=float, default=8.0, help="rtf0 measuring window (wall s)")
     ap.add_argument("--jitter-seconds", type=float, default=10.0, help="rtf1 window (wall s)")
     ap.add_argument("--commands", type=int, default=30, help="latency samples")
-    ap.add_argument("--parts", default="rtf0,rtf1", help="comma list of rtf0, rtf1")
+    ap.add_argument("--parts", default="rtf0,rtf1",
+                    help="comma list of rtf0, rtf1, closed_loop")
+    ap.add_argument("--baseline-rev", default=None,
+                    help="also measure the node files (nodes/) of this git revision")
+    ap.add_argument("--current-rev", default="HEAD",
+                    help="with --baseline-rev: the package revision measured as current")
+    ap.add_argument("--closed-loop-max-sim-s", type=float, default=3 * 3600.0,
+                    help="closed loop: stop here if no failure (simulated s)")
     args = ap.parse_args()
     parts = set(args.parts.split(","))
+    unknown = parts - {"rtf0", "rtf1", "closed_loop"}
+    if unknown:
+        ap.error(f"unknown --parts {', '.join(sorted(unknown))} (rtf0, rtf1, closed_loop)")
+    builds = [INSTALLED]
+    scratch = None
+    if args.baseline_rev:
+        scratch = Path(tempfile.mkdtemp(prefix="node_speed_builds_"))
+        try:
+            builds = [Build("current", extract(args.current_rev, None, scratch / "current")),
+                      Build("baseline", extract(args.current_rev, args.baseline_rev,
+                                                scratch / "baseline"))]
+        except subprocess.CalledProcessError as exc:
+            ap.error(f"git archive failed: {exc.stderr.decode(errors='replace').strip()}")
     result: dict[str, Any] = {"bench": "node_speed", "cpus": os.cpu_count(),
                               "domain_id": int(os.environ["ROS_DOMAIN_ID"])}
     result["publication_mode"] = os.environ.get("RMW_FASTRTPS_PUBLICATION_MODE",
                                                 "ASYNCHRONOUS (node default)")
     result["load_average_1min"] = round(os.getloadavg()[0], 2)
     result["targets"] = {"rtf0_min": 100.0, "jitter_p99_max_ms": 2.0}
+    if args.baseline_rev:
+        result["revisions"] = {"current": args.current_rev,
+                               "baseline_nodes": args.baseline_rev}
+    result["targets"]["rtf0_recording_min"] = 150.0
+    result["targets"]["closed_loop_min"] = 100.0
     if "rtf0" in parts:
-        result.update(bench_rtf0(args.window))
+        result.update(bench_rtf0(args.window, builds))
         result["rtf0_target_met"] = result["rtf0_all_topics_subscribed"] >= 100.0
+        result["rtf0_recording_target_met"] = result["rtf0_recording"] >= 150.0
+    if "closed_loop" in parts:
+        result.update(bench_closed_loop(builds, args.closed_loop_max_sim_s))
+        result["closed_loop_target_met"] = result["closed_loop_rtf"] >= 100.0
+    for key in [k for k in result if k.endswith("_baseline")]:
+        now, before = result[key.removesuffix("_baseline")], result[key]
+        if "rtf" in key and before:
+            result[f"{key.removesuffix('_baseline')}_ratio"] = round(now / before, 2)
     if "rtf1" in parts:
         result.update(bench_rtf1(args.jitter_seconds, args.commands))
         result["jitter_target_met"] = result["jitter_rtf1_source_p99_ms"] < 2.0
+    if scratch is not None:
+        import shutil
+
+        shutil.rmtree(scratch, ignore_errors=True)
     print(json.dumps(result))
 
 

@@ -6,19 +6,17 @@ the contract (``STATE_FIELDS``, ``FLOAT_STREAMS``); stamps are simulated time.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import struct
 from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.serialization import serialize_message
-from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64
 
-from preterm_lung_msgs.msg import BreathMetrics, BreathWaveform, RespiratoryState
+from preterm_lung_msgs.msg import BreathMetrics, BreathWaveform
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.model.breath_loop import METRIC_NAMES
+from preterm_lung_sim.recording import cdr
 from preterm_lung_sim.runner.runner import ERROR, OK, WARN, DiagnosticReport
 
 LEVELS = {OK: DiagnosticStatus.OK, WARN: DiagnosticStatus.WARN, ERROR: DiagnosticStatus.ERROR}
@@ -34,55 +32,136 @@ def stamp(t_s: float) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-class SampleEncoder:
-    """Publishes sample rows: the Float64 streams, ``state`` and ``clock`` (the hot path).
+def cdr_struct(msgtype: str) -> tuple[struct.Struct, list[str]]:
+    """A ``struct.Struct`` packing one message as CDR (encapsulation + body), and its fields.
 
-    Reuses one message object per type; with ``write`` (a recording) each message
-    is serialised once, published as bytes and written with its time in ns.
+    Built from :func:`..recording.cdr.layout` (the byte layout the recorder and
+    the batch writer use): each field at its aligned offset, padding (and the
+    empty ``frame_id``'s NUL) as zero bytes.  Arguments: the encapsulation
+    (``CDR_LE``), then the fields in order.
+    """
+    lay = cdr.layout(msgtype)
+    fmt, pos = "<I", 0
+    for _name, np_fmt, offset in lay.fields:
+        if offset > pos:
+            fmt += f"{offset - pos}x"
+        dt = np.dtype(np_fmt)
+        fmt += dt.char
+        pos = offset + dt.itemsize
+    if lay.size > pos:
+        fmt += f"{lay.size - pos}x"
+    packer = struct.Struct(fmt)
+    assert packer.size == 4 + lay.size, (msgtype, packer.size, lay.size)
+    return packer, lay.names()
+
+
+NS = 1_000_000_000
+#: Sample rows buffered for the recording before they are written as one block.
+RECORD_BLOCK_ROWS = 256
+
+
+class SampleEncoder:
+    """Publishes sample rows as serialized CDR: the Float64 streams, ``state``, ``clock``.
+
+    The hot path.  Each message is packed by a :func:`cdr_struct` and handed to
+    ``Publisher.publish`` as ``bytes`` (rclpy then publishes the serialized
+    message as is: no Python message object, no conversion, no serialisation).
+    With a recording the rows are kept and written in blocks of pre-built MCAP
+    records (:meth:`flush`, numpy over the block, :mod:`..recording.cdr`), the
+    same bytes as published; call :meth:`flush` before writing anything else to
+    the recording, so the file stays in time order.
     """
 
-    def __init__(self, pubs: dict[str, Any]) -> None:
-        self.state, self.float, self.clock = RespiratoryState(), Float64(), Clock()
-        self._streams = [(pubs[n], COLUMN[col], pubs[n].topic_name)
-                         for n, col in c.FLOAT_STREAMS.items()]
-        self._state = (pubs["state"], pubs["state"].topic_name)
-        self._clock = (pubs["clock"], pubs["clock"].topic_name)
+    def __init__(self, pubs: dict[str, Any], writer: Any | None = None) -> None:
+        self._streams = [(pubs[n].publish, COLUMN[col]) for n, col in c.FLOAT_STREAMS.items()]
+        self._state = pubs["state"].publish
+        self._clock = pubs["clock"].publish
+        self.float_struct, names = cdr_struct(c.FLOAT64)
+        if names != ["data"]:
+            raise ValueError(f"{c.FLOAT64} fields {names}")
+        self.state_struct, names = cdr_struct(c.RESPIRATORY_STATE)
+        if names != ["header.stamp.sec", "header.stamp.nanosec", cdr.FRAME_ID_LEN,
+                     "breath_index", *c.STATE_FIELDS]:
+            raise ValueError(f"{c.RESPIRATORY_STATE} fields {names} are not the sample "
+                             "columns in order")
+        self.clock_struct, names = cdr_struct(c.CLOCK)
+        if names != ["clock.sec", "clock.nanosec"]:
+            raise ValueError(f"{c.CLOCK} fields {names}")
+        self.writer = writer
+        #: (key, topic, msgtype) of the records of one sample row, in publish order
+        self.records = (*((f"s{i}", pubs[n].topic_name, c.FLOAT64)
+                          for i, n in enumerate(c.FLOAT_STREAMS)),
+                        ("state", pubs["state"].topic_name, c.RESPIRATORY_STATE),
+                        ("clock", pubs["clock"].topic_name, c.CLOCK))
+        self._pending: list[tuple[np.ndarray, float, bool]] = []
+        self._pending_rows = 0
 
-    def publish(self, rows: np.ndarray, offset_s: float, clock: bool,
-                write: Callable[[str, int, bytes], Any] | None) -> None:
-        msg, fmsg, cmsg = self.state, self.float, self.clock
-        (state_pub, state_topic), (clock_pub, clock_topic) = self._state, self._clock
-        fields, streams = c.STATE_FIELDS, self._streams
+    def publish(self, rows: np.ndarray, offset_s: float, clock: bool) -> None:
+        """Publish the rows (and keep them for the recording, if any)."""
+        fpack, spack, cpack = (self.float_struct.pack, self.state_struct.pack,
+                               self.clock_struct.pack)
+        streams, state, clock_pub = self._streams, self._state, self._clock
         for row in rows.tolist():
-            t = offset_s + row[0]
-            st = stamp(t)
-            msg.header.stamp = st
-            msg.breath_index = int(row[1])
-            for field, value in zip(fields, row[2:], strict=True):
-                setattr(msg, field, value)
+            sec, nsec = divmod(round((offset_s + row[0]) * 1e9), NS)
+            for pub, col in streams:
+                pub(fpack(cdr.CDR_LE, row[col]))
+            state(spack(cdr.CDR_LE, sec, nsec, 1, int(row[1]), *row[2:]))
             if clock:
-                cmsg.clock = st
-            if write is None:
-                for pub, col, _ in streams:
-                    fmsg.data = row[col]
-                    pub.publish(fmsg)
-                state_pub.publish(msg)
-                if clock:
-                    clock_pub.publish(cmsg)
-                continue
-            ns = round(t * 1e9)
-            for pub, col, topic in streams:
-                fmsg.data = row[col]
-                data = serialize_message(fmsg)
-                pub.publish(data)
-                write(topic, ns, data)
-            data = serialize_message(msg)
-            state_pub.publish(data)
-            write(state_topic, ns, data)
-            if clock:
-                data = serialize_message(cmsg)
-                clock_pub.publish(data)
-                write(clock_topic, ns, data)
+                clock_pub(cpack(cdr.CDR_LE, sec, nsec))
+        if self.writer is not None:
+            self._pending.append((rows.copy(), offset_s, clock))
+            self._pending_rows += len(rows)
+            if self._pending_rows >= RECORD_BLOCK_ROWS:
+                self.flush()
+
+    def flush(self) -> None:
+        """Write the kept rows as one block of MCAP records (RecordingError/OSError raise)."""
+        if not self._pending:
+            return
+        pending, self._pending, self._pending_rows = self._pending, [], 0
+        if self.writer is None:
+            return
+        records, entries = self.block(pending)
+        self.writer.write_block(records, entries)
+
+    def block(self, pending: list[tuple[np.ndarray, float, bool]]
+              ) -> tuple[bytes, dict[str, tuple[np.ndarray, np.ndarray]]]:
+        """MCAP message records of ``pending`` (rows, offset, clock) in publish order, and
+        their index (topic -> log times ns, byte offsets), for ``BagWriter.write_block``."""
+        samples = np.concatenate([r for r, _, _ in pending])
+        t_s = np.concatenate([r[:, 0] + off for r, off, _ in pending])
+        with_clock = np.concatenate([np.full(len(r), ck) for r, _, ck in pending])
+        ns = np.rint(t_s * 1e9).astype(np.int64)  # = round(t * 1e9) of publish()
+        dtype, starts = cdr.row_dtype_cached(tuple((k, t) for k, _, t in self.records))
+        rows = np.zeros(len(samples), dtype=dtype)
+        first: dict[str, int] = {}
+        for key, topic, msgtype in self.records:
+            channel_id, first[key] = self.writer.channel(topic)
+            cdr.fill_prefix(rows, key, msgtype, channel_id, first[key], ns)
+        # clock records exist only in the rows that published a clock: their own sequence
+        seq = np.zeros(len(rows), dtype=np.int64)
+        seq[with_clock] = np.arange(first["clock"], first["clock"] + int(with_clock.sum()))
+        rows["clock:seq"] = seq.astype(np.uint32)
+        for i, (_, col) in enumerate(self._streams):
+            rows[f"s{i}:data"] = samples[:, col]
+        cdr.fill_stamp(rows, "state", "header.stamp", ns)
+        rows["state:breath_index"] = samples[:, 1].astype(np.uint32)
+        for name in c.STATE_FIELDS:
+            rows[f"state:{name}"] = samples[:, COLUMN[name]]
+        cdr.fill_stamp(rows, "clock", "clock", ns)
+        size = dtype.itemsize
+        clock_size = size - starts["clock"]
+        keep = np.ones((len(rows), size), dtype=bool)
+        keep[~with_clock, starts["clock"]:] = False  # no clock record in those rows
+        data = rows.view(np.uint8).reshape(len(rows), size)[keep].tobytes()
+        row_len = np.where(with_clock, size, size - clock_size)
+        row_start = np.concatenate(([0], np.cumsum(row_len)[:-1]))
+        entries = {topic: (ns, row_start + starts[key])
+                   for key, topic, _ in self.records if key != "clock"}
+        if with_clock.any():
+            entries[self.records[-1][1]] = (ns[with_clock],
+                                            row_start[with_clock] + starts["clock"])
+        return data, entries
 
 
 def breath_message(row: list[float], offset_s: float) -> tuple[BreathMetrics, float]:

@@ -112,7 +112,8 @@ class PatientNode(Node):
         self._pubs = {t.name: self.create_publisher(
             types[t.msg_type], self.clock_topic if t.name == "clock" else t.name,
             _qos.profile(t.qos)) for t in c.TOPICS if t.direction == "out"}
-        self._encoder = m.SampleEncoder(self._pubs)
+        self._encoder = m.SampleEncoder(
+            self._pubs, self.recorder.writer if self.recorder is not None else None)
         self._seen: dict[tuple[str, int], None] = {}
         for name in c.COMMAND_TOPICS:  # latched and default-QoS publishers alike
             latched = SubscriptionEventCallbacks(incompatible_qos=self._volatile_commander(name))
@@ -187,12 +188,20 @@ class PatientNode(Node):
         self._record(pub.topic_name, t_s, data)
 
     def _record(self, topic: str, t_s: float, data: bytes) -> None:
-        if self.recorder is not None and not self.recorder.write(topic, t_s, data):
+        if self.recorder is None:
+            return
+        try:  # the samples kept so far first: the bag stays in time order
+            self._encoder.flush()
+        except (RecordingError, OSError) as exc:
+            self._recording_failed(exc)
+            return
+        if not self.recorder.write(topic, t_s, data):
             self._recording_failed(None)
 
     def _recording_failed(self, exc: Exception | None) -> None:
         """Disk full (or any write error): stop recording, keep the patient running."""
         recorder, self.recorder = self.recorder, None
+        self._encoder.writer = None  # samples are no longer kept for the recording
         if recorder is None:
             return
         if exc is not None:
@@ -202,9 +211,8 @@ class PatientNode(Node):
         recorder.close(self.runner)
 
     def samples(self, rows: np.ndarray, offset_s: float, clock: bool) -> None:
-        write = self.recorder.writer.write_serialized if self.recorder is not None else None
-        try:
-            self._encoder.publish(rows, offset_s, clock, write)
+        try:  # publishes serialized CDR; a recording writes the same bytes in blocks
+            self._encoder.publish(rows, offset_s, clock)
         except (RecordingError, OSError) as exc:
             self._recording_failed(exc)
 
@@ -257,6 +265,11 @@ class PatientNode(Node):
     def close(self) -> None:
         """Finalise the recording (command history and result records, then the summary)."""
         if self.recorder is not None:
+            try:
+                self._encoder.flush()
+            except (RecordingError, OSError) as exc:
+                self._recording_failed(exc)
+                return
             recorder, self.recorder = self.recorder, None
             recorder.close(self.runner)
 
