@@ -256,25 +256,27 @@ class Engine:
         self._next_event = 0
         self._event_times = [e.at_s for e in self.scenario.events] + [math.inf]
         self.breaths_done = 0
+        self.failure_noted = False
+        self._t = self.patient.t_s  # patient time, read once per step (only advance moves it)
 
     # ----------------------------------------------------------------- status
     @property
     def t_s(self) -> float:
         """Patient time (s since this patient's start)."""
-        return self.patient.t_s
+        return self._t
 
     @property
     def sim_time_s(self) -> float:
         """Published time: monotonic across resets."""
-        return self.offset_s + self.patient.t_s
+        return self.offset_s + self._t
 
     @property
     def horizon_reached(self) -> bool:
-        return self.patient.t_s >= self.horizon_s - TIME_EPS_S
+        return self._t >= self.horizon_s - TIME_EPS_S
 
     @property
     def stopped_at_failure(self) -> bool:
-        return self.stop_on_failure and self.patient.failed
+        return self.stop_on_failure and self.failure_noted
 
     @property
     def done(self) -> bool:
@@ -315,7 +317,7 @@ class Engine:
             self.patient.set_larynx_resistance(value)
         old = self.commands[name]
         self.commands[name] = value
-        change = Change(self.patient.t_s, name, value, old, source)
+        change = Change(self._t, name, value, old, source)
         if value != old:
             self.history.append(change)
         for sink in self.sinks:
@@ -334,7 +336,7 @@ class Engine:
             self.patient.update_parameters(dict(event.value))
             self.params = self.patient.params
         self.events_applied += 1
-        change = Change(self.patient.t_s, "event", event.describe(), None, "scenario")
+        change = Change(self._t, "event", event.describe(), None, "scenario")
         self.history.append(change)
         self._note(OK, f"scenario event {event.describe()}")
         for sink in self.sinks:
@@ -350,7 +352,7 @@ class Engine:
         while self._queue:
             self._apply_command(*self._queue.pop(0))
         events = self.scenario.events
-        while self._event_times[self._next_event] <= self.patient.t_s + TIME_EPS_S:
+        while self._event_times[self._next_event] <= self._t + TIME_EPS_S:
             event = events[self._next_event]
             self._next_event += 1
             try:
@@ -369,29 +371,35 @@ class Engine:
         :raises SolverError: the integrator could not advance (the run is over;
             :meth:`reset` starts again).
         """
-        self.apply_due()
-        if self.done:
-            return None
         patient, cut = self.patient, self.cut
-        t = patient.t_s
+        t = self._t
+        if self._queue or self._event_times[self._next_event] <= t + TIME_EPS_S:
+            self.apply_due()
+        if t >= self.horizon_s - TIME_EPS_S or (self.stop_on_failure and self.failure_noted):
+            return None
         stop_s = min(self._event_times[self._next_event], self.horizon_s)
         duration = min(cut.chunk_s, stop_s - t, MAX_STEP_S)
-        was_failed = patient.failed
         chunk = patient.advance(duration, cut.sample_period_s, self.stop_on_failure,
                                 max_breaths=cut.max_breaths)
-        step = Step(chunk.samples, chunk.breaths, t, patient.t_s, self.offset_s)
-        self.breaths_done += len(chunk.breaths)
-        if patient.p_ao_cmh2o != self.commands[CPAP]:
-            self._model_trigger(chunk.breaths)
+        t_end = self._t = patient.t_s
+        step = Step(chunk.samples, chunk.breaths, t, t_end, self.offset_s)
+        newly_failed = False
+        if len(chunk.breaths):  # CPAP trigger and failure change only at a breath's end
+            self.breaths_done += len(chunk.breaths)
+            if patient.p_ao_cmh2o != self.commands[CPAP]:
+                self._model_trigger(chunk.breaths)
+            newly_failed = not self.failure_noted and bool(chunk.breaths[-1, bl.M_FAILED])
         for sink in self.sinks:
             sink.step(step, self)
-        if patient.failed and not was_failed:
+        if newly_failed:
+            self.failure_noted = True
             ttf = patient.failure_time_s or 0.0
             self._note(ERROR, f"failure criterion reached: TTF = {ttf:.1f} s "
                               f"({ttf / 3600.0:.3f} h) after {patient.breath_index} breaths")
-        if self.horizon_reached and duration > TIME_EPS_S:
-            self._note(OK, f"horizon reached at t = {patient.t_s:.1f} s")
-        self.apply_due()  # events at the step's end apply now (a sink may read them)
+        if t_end >= stop_s - TIME_EPS_S:
+            if t_end >= self.horizon_s - TIME_EPS_S and duration > TIME_EPS_S:
+                self._note(OK, f"horizon reached at t = {t_end:.1f} s")
+            self.apply_due()  # events at the step's end apply now (a sink may read them)
         return step
 
     def _model_trigger(self, breaths: np.ndarray) -> None:
@@ -404,7 +412,7 @@ class Engine:
         elif len(breaths):  # fired at the step's last breath: from its end
             t = float(breaths[-1, bl.M_START] + breaths[-1, bl.M_DURATION])
         else:
-            t = self.patient.t_s
+            t = self._t
         self.commands[CPAP] = new
         change = Change(t, CPAP, new, old, "model")
         self.history.append(change)
@@ -420,7 +428,7 @@ class Engine:
             if step is None:
                 return self.outcome()
             if progress is not None:
-                progress(self.patient.t_s)
+                progress(self._t)
             if controller is not None and len(step.breaths):
                 commands = controller(step, self)
                 if commands:

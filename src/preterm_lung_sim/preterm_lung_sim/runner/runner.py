@@ -40,7 +40,7 @@ from preterm_lung_sim.interface.scenario import Scenario
 from preterm_lung_sim.model.params import ParameterError, params_from_mapping, to_flat_dict
 from preterm_lung_sim.model.patient import Patient, SolverError, check_command
 
-from .engine import ERROR, OK, WARN, Change, Cut, Engine, NullSink
+from .engine import ERROR, OK, WARN, Change, Cut, Engine, NullSink, Step
 
 WARN_HOLD_S = 5.0  # a rejected command keeps the status at WARN this long (wall)
 MAX_LAG_S = 1.0  # further behind the wall deadline than this: re-anchor, do not burst
@@ -429,10 +429,10 @@ class PatientRunner:
 
     def step(self) -> None:
         """One step of the loop (a chunk, or a breath) and its publication."""
-        patient = self.patient
-        was_failed = patient.failed
+        engine = self.engine
+        noted = engine.failure_noted
         try:
-            step = self.engine.step()
+            step = engine.step()
         except SolverError as exc:
             self.halted = f"solver error: {exc} (call reset)"
             self.sink.log(ERROR, self.halted)
@@ -440,19 +440,19 @@ class PatientRunner:
             return
         if step is None:
             return
-        self._publish(step.samples, step.breaths, self.settings.publish_mode == "breaths")
-        if (patient.failed and not was_failed) or self.horizon_reached:
+        self._publish(step, self.settings.publish_mode == "breaths")
+        if engine.failure_noted != noted or step.t_end_s >= engine.horizon_s - 1e-9:
             self.publish_diagnostics()
 
-    def _publish(self, samples: np.ndarray, breaths: np.ndarray, breaths_mode: bool) -> None:
-        off = self.offset_s
+    def _publish(self, step: Step, breaths_mode: bool) -> None:
+        off, samples, breaths = step.offset_s, step.samples, step.breaths
         if breaths_mode:
             waveforms = [samples] if self.settings.breath_waveforms else None
             if len(breaths):
                 self.sink.breaths(breaths, off, waveforms)
                 if self.settings.publish_clock:
-                    self.sink.clock(off + self.patient.t_s)
-            self._last_stamp_s = off + self.patient.t_s
+                    self.sink.clock(off + step.t_end_s)
+            self._last_stamp_s = off + step.t_end_s
         else:
             if len(samples):
                 self.sink.samples(samples, off, self._clock_due())
@@ -476,7 +476,7 @@ class PatientRunner:
         patient and controller (together, in either order) gives the same run.
         """
         s = self.settings
-        if not s.breath_sync or self.patient.t_s > 0.0 or self.patient.breath_index > 0:
+        if not s.breath_sync or self.engine.t_s > 0.0:
             self._gate_deadline = None
             return False
         if self.sink.ack_peers() > 0:
