@@ -103,3 +103,51 @@ def test_policy_node_bad_parameter_is_one_line(ros_env: dict[str, str]) -> None:
     assert done.returncode == 2
     assert "'trigger_frec' = 3 is outside the allowed range (0, 1]" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def _suite_trial(env: dict[str, str], out: Path, who: list[str], extra: list[str],
+                 base_domain: int) -> dict:
+    cmd = [str(CLI), "trial", *who, "--suite", "smoke", "--scenarios", SCENARIO,
+           "--max-horizon-h", str(HORIZON_H), "--references", "", "--out", str(out),
+           "--no-progress", "--base-domain-id", str(base_domain), "--domain-span", "1", *extra]
+    with ProcessGroup(env=env) as pg:
+        proc = pg.start(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr
+    card = json.loads((out / "scorecard.json").read_text())
+    return next(r for r in card["scenarios"] if r["name"] == SCENARIO)["results"]
+
+
+def test_device_policy_in_process_equals_over_dds(ros_env: dict[str, str],
+                                                  tmp_path: Path) -> None:
+    """observation device: the sensor node over DDS = sensors.Device in process, so a
+    device controller gives the same commands and TTF both ways (seeded noise and leak)."""
+    from preterm_lung_sim.control import load_controller
+    from preterm_lung_sim.control.loop import run_policy
+    from preterm_lung_sim.trial.suite import load_suite
+
+    params = "fraction=0.97,baseline_breaths=30,window_breaths=10"
+    res = _suite_trial(ros_env, tmp_path / "dev", [
+        "--controller", f"{POLICY_NODE} --ros-args -p policy:=vt_drop "
+                        f"-p policy_params:={params} -p observation:=device",
+        "--label", "vt_drop_dev"], ["--observation", "device", "--noise-seed", "7"], 216)
+    over_dds = res["vt_drop_dev"]
+    assert over_dds["lockstep"] and over_dds["fault"] is None, over_dds
+    scen = next(s for s in load_suite("smoke").scenarios if s.name == SCENARIO)
+    local = run_policy(load_controller("vt_drop", params), scen.resolved(), "device", seed=7,
+                       horizon_s=HORIZON_H * 3600.0)
+    assert local.cpap_commands, "the rule should fire within the horizon"
+    assert over_dds["ttf_s"] == local.outcome.ttf_s
+    assert over_dds["commands_applied"] == len(local.commands)
+    assert over_dds["cpap_onset_s"] == pytest.approx(local.cpap_commands[0][0], abs=1e-6)
+
+
+def test_truth_reader_in_a_device_trial_is_a_fault(ros_env: dict[str, str],
+                                                   tmp_path: Path) -> None:
+    res = _suite_trial(ros_env, tmp_path / "cheat",
+                       ["--ros-run", "preterm_lung_sim", "threshold_controller"],
+                       ["--observation", "device"], 217)
+    entry = res["threshold"]
+    assert entry["status"] == "fault"
+    assert entry["fault"]["kind"] == "controller_reads_truth"
+    assert "subscribes to breath" in entry["fault"]["detail"]

@@ -140,7 +140,7 @@ def test_topics_types_and_qos(live: Live) -> None:
         assert types[topic] == [msgtype], topic
     # every endpoint's QoS is the contract's (interface/contract.py)
     for spec in contract.TOPICS:
-        if spec.name in ("breath_waveform",):
+        if spec.name in ("breath_waveform",) or spec.direction == "device":
             continue
         topic = spec.recorded_name
         infos = (node.get_subscriptions_info_by_topic(topic) if spec.direction == "in"

@@ -74,7 +74,7 @@ def test_population_trial_cli_and_resume(population: Path, tmp_path: Path) -> No
     pd.testing.assert_frame_equal(rerun.drop(columns=MACHINE), rows.drop(columns=MACHINE))
     assert set(lost["patient_id"]) <= set(rerun["patient_id"])
     # a changed trial in the same --out is refused in one line
-    changed = trial([*args[:4], "fraction=0.8", *args[5:]])
+    changed = trial([*args[:5], "fraction=0.8", *args[6:]])
     assert changed.returncode == 2 and "holds a different cohort" in changed.stderr
     assert "Traceback" not in changed.stderr
 
@@ -88,13 +88,30 @@ def test_population_trial_cli_and_resume(population: Path, tmp_path: Path) -> No
     (["--policy", "pi", "--references", "bogus"], "unknown reference 'bogus'"),
     (["--policy", "pi", "--sensor", "leak_l_min_at_5_cmh2o=99"],
      "'leak_l_min_at_5_cmh2o' = 99 is outside the allowed range [0, 30]"),
+    (["--policy", "pi", "--max-horizon-h", "0"], "--max-horizon-h = 0.0 is outside"),
 ])
-def test_population_bad_input_is_one_line(population: Path, tmp_path: Path, extra: list[str],
+def test_population_bad_input_is_one_line(population: Path, extra: list[str],
                                           message: str) -> None:
-    done = trial(["--cohort", str(population), *extra, "--out", str(tmp_path / "x")])
-    assert done.returncode == 2, done.stderr
-    assert message in done.stderr and "Traceback" not in done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1
+    """In process (the parser and the checks of the CLI), one line each."""
+    import argparse
+
+    from preterm_lung_sim.cli.errors import CliError
+    from preterm_lung_sim.cli.trial_cmds import add_arguments, population_from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    with pytest.raises(CliError) as info:
+        population_from_args(parser.parse_args(["--cohort", str(population), *extra]))
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_population_bad_input_exit_2(population: Path, tmp_path: Path) -> None:
+    done = trial(["--cohort", str(population), "--policy", "nomodule_xyz:C", "--out",
+                  str(tmp_path / "x")])
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip().splitlines() == [
+        "preterm-lung trial: error: policy 'nomodule_xyz:C': cannot import module "
+        "'nomodule_xyz' (No module named 'nomodule_xyz')"]
 
 
 def test_endpoints_against_published_values() -> None:

@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RespiratoryState.msg"
   "msg/BreathMetrics.msg"
   "msg/BreathWaveform.msg"
+  "msg/DeviceBreath.msg"
   DEPENDENCIES builtin_interfaces std_msgs
 )
 

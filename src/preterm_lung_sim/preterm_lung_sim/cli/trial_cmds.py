@@ -146,6 +146,21 @@ def _check(args: argparse.Namespace) -> None:
         raise CliError(f"--label = {args.label!r} must match [A-Za-z0-9_.-]{{1,64}}")
 
 
+def _sensor(args: argparse.Namespace) -> dict[str, Any]:
+    """--sensor as validated device parameters (CliError, one line)."""
+    from preterm_lung_sim.cli.errors import CliError
+    from preterm_lung_sim.control.protocol import PolicyParameterError, parse_params
+    from preterm_lung_sim.model.params import ParameterError
+    from preterm_lung_sim.sensors import SensorConfig
+
+    try:
+        given = parse_params(args.sensor)
+        SensorConfig.make(given)
+    except (ParameterError, PolicyParameterError) as exc:
+        raise CliError(str(exc)) from None
+    return given
+
+
 def options_from_args(args: argparse.Namespace) -> Any:
     """TrialOptions from parsed arguments (raises CliError / SuiteError / TrialError)."""
     from preterm_lung_sim.cli.errors import CliError
@@ -189,7 +204,11 @@ def options_from_args(args: argparse.Namespace) -> Any:
                     device={"cpap_rise_time_s": args.cpap_rise_time_s,
                             "command_delay_s": args.command_delay_s,
                             "sensor_noise": args.sensor_noise,
-                            "noise_seed": float(args.noise_seed)})
+                            "noise_seed": float(args.noise_seed)},
+                    observation=args.observation, sensor=_sensor(args), seed=args.noise_seed)
+    if bed.device_on and bed.observation == "device":
+        raise CliError("--observation device replaces the legacy device realism "
+                       "(--cpap-rise-time-s, --command-delay-s, --sensor-noise): use one")
     return TrialOptions(suite=suite, controller=controller, out_dir=out, references=refs,
                         jobs=args.jobs, base_domain_id=args.base_domain_id,
                         domain_span=args.domain_span, bed=bed,
@@ -199,8 +218,8 @@ def options_from_args(args: argparse.Namespace) -> Any:
 
 def cmd_trial(args: argparse.Namespace) -> int:
     from preterm_lung_sim.cli.errors import CliError
-    from preterm_lung_sim.trial.bed import TrialError
     from preterm_lung_sim.control.protocol import PolicyParameterError
+    from preterm_lung_sim.trial.bed import TrialError
     from preterm_lung_sim.trial.runner import run_trial
     from preterm_lung_sim.trial.suite import SuiteError
 
@@ -264,6 +283,8 @@ def population_from_args(args: argparse.Namespace) -> Any:
                        f"{', '.join(POLICIES)})")
     label = args.label or (args.policy if args.policy in POLICIES
                            else args.policy.rpartition(":")[2] or "policy")
+    if label in refs and not args.label and args.policy_params:
+        label = f"{label}_test"  # a reference with other parameters is its own arm
     try:
         cohort = load_cohort(args.cohort)
         params = tuple(sorted(parse_params(args.policy_params).items()))

@@ -86,7 +86,7 @@ class _DeviceFeed:
         rows = np.concatenate(self.pending) if len(self.pending) != 1 else self.pending[0]
         self.pending = []
         obs = self.device.observe(rows[:, _T], rows[:, _PAO], rows[:, _FLOW], rows[:, _VOL],
-                                  int(step.breaths[-1, bl.M_INDEX]), engine.commands[CPAP])
+                                  int(step.breaths[-1, bl.M_INDEX]), float(rows[-1, _PAO]))
         wob = obs["imposed_wob_mj"]
         if wob == wob:
             self.wob_sum += wob

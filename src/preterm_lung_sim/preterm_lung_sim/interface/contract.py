@@ -78,7 +78,8 @@ class TopicSpec:
     name: str
     msg_type: str
     qos: QosSpec
-    direction: str  # "out" (patient publishes) | "in" (patient subscribes)
+    direction: str  # "out" (patient publishes) | "in" (patient subscribes) | "device" (the
+    #                 trial's sensor node publishes it from the patient's breath_waveform)
     description: str
     unit: str = ""
     value_range: tuple[float, float] | None = None
@@ -96,6 +97,7 @@ UINT32 = "std_msgs/msg/UInt32"
 RESPIRATORY_STATE = "preterm_lung_msgs/msg/RespiratoryState"
 BREATH_METRICS = "preterm_lung_msgs/msg/BreathMetrics"
 BREATH_WAVEFORM = "preterm_lung_msgs/msg/BreathWaveform"
+DEVICE_BREATH = "preterm_lung_msgs/msg/DeviceBreath"
 CLOCK = "rosgraph_msgs/msg/Clock"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
@@ -133,6 +135,11 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("breath_ack", UINT32, ACK_QOS, "in",
               "lockstep: the index of the last breath a controller has handled",
               rate="every breath (controller)"),
+    TopicSpec("device_breath", DEVICE_BREATH, BREATH_QOS, "device",
+              "what a CPAP device measures of each breath (prong pressure, generator flow with "
+              "leak, noise and drift; preterm_lung_sim.sensors); published by the trial's "
+              "sensor node, not the patient", "fields carry their unit",
+              rate="every breath (observation device)"),
 )
 
 TOPIC_BY_NAME: dict[str, TopicSpec] = {t.name.lstrip("/"): t for t in TOPICS}

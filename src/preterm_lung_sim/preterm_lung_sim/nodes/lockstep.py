@@ -60,10 +60,16 @@ class LockstepController(Node):
         self.commands_sent = 0
         self.cpap_pub = self.create_publisher(Float64, "cpap_pressure", _qos.COMMAND_QOS)
         self.larynx_pub = self.create_publisher(Float64, "larynx_resistance", _qos.COMMAND_QOS)
-        self.create_subscription(BreathMetrics, "breath", self._on_breath_msg, _qos.BREATH_QOS)
+        msg_type, topic = self.observation_topic()
+        self.create_subscription(msg_type, topic, self._on_breath_msg, _qos.BREATH_QOS)
         self.ack_pub = self.create_publisher(UInt32, "breath_ack", _qos.ACK_QOS)
 
     # --------------------------------------------------------------- for users
+    def observation_topic(self) -> tuple[type[Any], str]:
+        """Override: what to read per breath (default ``breath``; the policy node's device
+        mode reads ``device_breath``, whose messages also carry ``breath_index``)."""
+        return BreathMetrics, "breath"
+
     def on_breath(self, msg: BreathMetrics) -> None:
         """Override: decide on one completed breath (publish commands from here)."""
 

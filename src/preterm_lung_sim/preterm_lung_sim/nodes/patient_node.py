@@ -249,7 +249,8 @@ class PatientNode(Node):
 
     def ack_peers(self) -> int:
         """Acknowledging peers that are ready: breath_ack publishers seen in the graph, at
-        most as many as readers matched to our ``breath`` writer (0 while none is: a
+        most as many as readers matched to our ``breath`` writer (plus ``breath_waveform``'s
+        with waveforms on: a device trial's sensor) (0 while none is: a
         controller whose ack publisher is visible before its breath reader matched would
         miss breath 0).  A positive count is reused for 0.5 s (a graph query per breath is
         a measurable part of a lockstep round trip), a zero never."""
@@ -257,6 +258,8 @@ class PatientNode(Node):
         if self._ack_cache[0] > 0 and now - self._ack_cache[1] < 0.5:
             return self._ack_cache[0]
         readers = self._pubs["breath"].get_subscription_count()
+        if self.runner.settings.breath_waveforms:  # a device trial's sensor reads only these
+            readers += self._pubs["breath_waveform"].get_subscription_count()
         ready = min(self.count_publishers(self._ack_topic), readers) if readers else 0
         self._ack_cache = (ready, now)
         return ready

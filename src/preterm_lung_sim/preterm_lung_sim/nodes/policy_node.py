@@ -7,17 +7,18 @@
 
 ``policy`` is ``package.module:Class`` (importable on the node's PYTHONPATH) or
 a reference name (none, fixed, threshold, pi, vt_drop); ``policy_params`` is
-``name=value,...`` (the class's validated parameters).  The class is built and
-``reset`` once at start, then ``decide`` is called on every ``breath`` message
-with the same ``truth`` observation the in-process loop gives
-(:func:`preterm_lung_sim.control.loop.truth_observation`), its command is
-published on ``cpap_pressure`` / ``larynx_resistance``, and ``breath_ack`` follows
-(:class:`~.lockstep.LockstepController`): the same commands at the same breath
-ends as :func:`preterm_lung_sim.control.loop.run_policy`.
+``name=value,...`` (the class's validated parameters); ``observation`` is
+``truth`` (default: read ``breath``, preterm_lung_msgs/BreathMetrics) or
+``device`` (read only ``device_breath``, preterm_lung_msgs/DeviceBreath, from
+the trial's sensor node); ``seed`` is passed to the class in its context.
+The class is built and ``reset`` once at start, then ``decide`` is called on
+every message with the same observation mapping the in-process loop gives, its
+command is published on ``cpap_pressure`` / ``larynx_resistance``, and
+``breath_ack`` follows (:class:`~.lockstep.LockstepController`): the same
+commands at the same breath ends as :func:`preterm_lung_sim.control.loop.run_policy`.
 
-A bad ``policy`` or parameter stops the node at start: exit code 2, one line.
-The ``device`` observation over ROS (its own topic and message) is not
-implemented yet: a class that reads only ``device`` is refused at start.
+A bad ``policy``, ``observation`` or parameter stops the node at start: exit
+code 2, one line.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
 
-from preterm_lung_msgs.msg import BreathMetrics
+from preterm_lung_msgs.msg import BreathMetrics, DeviceBreath
 from preterm_lung_sim.control.loop import truth_observation
 from preterm_lung_sim.control.protocol import (
     Context,
@@ -37,6 +38,7 @@ from preterm_lung_sim.control.protocol import (
     observations_of,
 )
 from preterm_lung_sim.model.breath_loop import METRIC_NAMES
+from preterm_lung_sim.sensors import DEVICE_FIELDS
 
 from .lockstep import LockstepController, run_controller
 
@@ -57,21 +59,41 @@ class PolicyNode(LockstepController):
         if not isinstance(params, str):
             raise PolicyParameterError(f"parameter 'policy_params' = {params!r}: must be text "
                                        "('name=value,...')")
+        seed = overrides.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
+            raise PolicyParameterError(f"parameter 'seed' = {seed!r}: must be an integer in "
+                                       "[0, 2^31)")
         self.controller = load_controller(spec, params)
-        if "truth" not in observations_of(self.controller):
-            raise PolicyParameterError(f"policy {spec!r} reads only device observations; the "
-                                       "device topics over ROS are not implemented yet")
+        if self.observation not in observations_of(self.controller):
+            raise PolicyParameterError(f"policy {spec!r} reads only "
+                                       f"{', '.join(observations_of(self.controller))}, not "
+                                       f"{self.observation} (its OBSERVATIONS)")
         for name, value, text in (("policy", spec, "package.module:Class or a reference"),
-                                  ("policy_params", params, "name=value,... of the class")):
+                                  ("policy_params", params, "name=value,... of the class"),
+                                  ("observation", self.observation, "truth or device"),
+                                  ("seed", seed, "the infant's seed (passed in the context)")):
             self.declare_parameter(name, value, ParameterDescriptor(description=text,
                                                                     read_only=True),
                                    ignore_override=True)
-        self.controller.reset(Context(observation="truth", infant=self.get_name()))
+        self.controller.reset(Context(observation=self.observation, seed=seed,
+                                      infant=self.get_name()))
         self.get_logger().info(f"policy {spec} {getattr(self.controller, 'params', '')} "
-                               "(observation truth)")
+                               f"(observation {self.observation})")
 
-    def on_breath(self, msg: BreathMetrics) -> None:
-        obs = truth_observation({name: getattr(msg, name) for name in METRIC_NAMES})
+    def observation_topic(self) -> tuple[type[Any], str]:
+        overrides = getattr(self, "_parameter_overrides", {})
+        mode = overrides["observation"].value if "observation" in overrides else "truth"
+        if mode not in ("truth", "device"):
+            raise PolicyParameterError(f"parameter 'observation' = {mode!r}: must be truth or "
+                                       "device")
+        self.observation = str(mode)
+        return (DeviceBreath, "device_breath") if mode == "device" else (BreathMetrics, "breath")
+
+    def on_breath(self, msg: Any) -> None:
+        if self.observation == "device":
+            obs = device_observation(msg)
+        else:
+            obs = truth_observation({name: getattr(msg, name) for name in METRIC_NAMES})
         command = as_command(self.controller.decide(obs))
         if command is None:
             return
@@ -79,6 +101,12 @@ class PolicyNode(LockstepController):
             self.publish_cpap(command.cpap_cmh2o)
         if command.larynx_resistance_cmh2o_s_l is not None:
             self.publish_larynx_resistance(command.larynx_resistance_cmh2o_s_l)
+
+
+def device_observation(msg: Any) -> dict[str, Any]:
+    """A DeviceBreath message as the mapping the in-process loop gives."""
+    return {name: int(msg.breath_index) if name == "breath_index" else float(getattr(msg, name))
+            for name in DEVICE_FIELDS}
 
 
 def main(args: list[str] | None = None) -> int:

@@ -21,6 +21,11 @@ Sequence (:meth:`Bed.run`):
 6. both process groups get SIGINT (the patient finalises its bag), then
    SIGKILL if needed.
 
+With ``observation="device"`` the patient also publishes ``breath_waveform``
+and the trial's sensor node (:mod:`.sensor_node`, seeded with ``seed``) turns
+each into ``device_breath``; a controller that subscribes to ``breath`` (the
+model's truth) in such a bed is the fault ``controller_reads_truth``.
+
 Faults (the bed is marked, the trial goes on): the controller exits before
 it is ready or never becomes ready (``controller_not_ready``), exits or
 crashes mid-run (``controller_exited``, with the exit code / signal and the
@@ -110,6 +115,9 @@ class BedConfig:
     publish_mode: str = "breaths"  # the patient's publish_mode: breaths | samples
     breath_waveforms: bool = False  # breaths mode: also one breath_waveform per breath
     device: dict[str, float] = field(default_factory=dict)  # trial_device parameters ({} = off)
+    observation: str = "truth"  # truth | device (the sensor node publishes device_breath)
+    sensor: dict[str, Any] = field(default_factory=dict)  # sensors.SENSOR_PARAMETERS overrides
+    seed: int = 0  # the sensor node's seed (device noise, leak episodes)
 
     @property
     def device_on(self) -> bool:
@@ -327,7 +335,7 @@ class Bed:
                 "-p", f"breath_sync_timeout_s:={self.config.ack_timeout_s}",
                 "-p", f"publish_mode:={self.config.publish_mode}",
                 "-p", "start_paused:=true", "-p", f"record_path:={bag}"]
-        if self.config.breath_waveforms:
+        if self.config.breath_waveforms or self.config.observation == "device":
             argv += ["-p", "breath_waveforms:=true"]
         if self.config.device_on:  # the device node sits between patient and controller
             for name in DEVICE_TOPICS:
@@ -338,6 +346,14 @@ class Bed:
         argv = [sys.executable, "-m", "preterm_lung_sim.trial.device_node", "--ros-args"]
         for name, value in self.config.device.items():
             argv += ["-p", f"{name}:={float(value)!r}"]
+        return argv
+
+    def sensor_argv(self) -> list[str]:
+        argv = [sys.executable, "-m", "preterm_lung_sim.trial.sensor_node", "--ros-args",
+                "-p", f"seed:={int(self.config.seed)}"]
+        for name, value in self.config.sensor.items():
+            text = str(value).lower() if isinstance(value, bool) else repr(float(value))
+            argv += ["-p", f"{name}:={text}"]
         return argv
 
     def controller_argv(self) -> list[str]:
@@ -392,6 +408,8 @@ class Bed:
         device = None
         if cfg.device_on:
             device = self._start(self.device_argv(), "device.log")
+        elif cfg.observation == "device":
+            device = self._start(self.sensor_argv(), "sensor.log")
         if not self._wait(lambda: monitor.snapshot()[2] > 0, cfg.start_timeout_s, [patient]):
             if self.stop.is_set():
                 result.status = "interrupted"
@@ -402,7 +420,7 @@ class Bed:
                         f"(see {self.dir.name}/patient.log)", None)
             return
 
-        if device is not None and not self._wait(
+        if device is not None and cfg.device_on and not self._wait(
                 lambda: monitor.subscribers(f"{DEVICE_PREFIX}/breath") > 0
                 and monitor.publishers("/breath") > 0, cfg.start_timeout_s, [patient, device]):
             self._fault(result, "device_not_started", "the device node did not start "
@@ -412,8 +430,18 @@ class Bed:
         def has_pub() -> bool:
             return any(monitor.publishers(t) > 0 for t in (*COMMAND_TOPICS, ACK_TOPIC))
 
+        if device is not None and cfg.observation == "device" and not self._wait(
+                lambda: monitor.subscribers("/breath_waveform") > 0
+                and monitor.publishers("/device_breath") > 0, cfg.start_timeout_s,
+                [patient, device]):
+            self._fault(result, "device_not_started", "the sensor node did not start "
+                        f"(see {self.dir.name}/sensor.log)", None)
+            return
+
         def has_sub() -> bool:
-            return any(monitor.subscribers(t) > 0 for t in OUTPUT_TOPICS)
+            topics = (*OUTPUT_TOPICS, "/device_breath") if cfg.observation == "device" \
+                else OUTPUT_TOPICS
+            return any(monitor.subscribers(t) > 0 for t in topics)
 
         if not self._wait(has_pub, cfg.start_timeout_s, [patient, ctrl]):
             if self.stop.is_set():
@@ -434,6 +462,11 @@ class Bed:
                 and ctrl.poll() is None and not self.stop.is_set():
             result.notes.append("the controller subscribes to none of the patient's topics "
                                 "(open loop)")
+        if cfg.observation == "device" and monitor.subscribers("/breath") > 0:
+            self._fault(result, "controller_reads_truth", "the controller subscribes to breath "
+                        "(the model's truth: F_rec, c_F, ...) in a device trial; read only "
+                        "device_breath", 0.0)
+            return
         lockstep = cfg.mode == "lockstep"
         acks = monitor.publishers(ACK_TOPIC) > 0
         if lockstep and acks:

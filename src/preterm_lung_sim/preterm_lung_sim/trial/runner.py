@@ -13,7 +13,6 @@ what finished.
 from __future__ import annotations
 
 import datetime as dt
-import json
 import os
 import shutil
 import signal
@@ -327,7 +326,10 @@ def build_scorecard(opts: TrialOptions, controllers: list[ControllerSpec],
         "mode": {"mode": opts.bed.mode, "real_time_factor": 0.0 if opts.bed.mode == "lockstep"
                  else opts.bed.rtf, "publish_mode": opts.bed.publish_mode,
                  "breath_waveforms": opts.bed.breath_waveforms,
-                 "device": dict(opts.bed.device) if opts.bed.device_on else None},
+                 "device": dict(opts.bed.device) if opts.bed.device_on else None,
+                 "observation": opts.bed.observation,
+                 "sensor": dict(opts.bed.sensor) if opts.bed.observation == "device" else None,
+                 "sensor_seed": opts.bed.seed if opts.bed.observation == "device" else None},
         "controller": {"label": opts.controller.label, "command": opts.controller.display()},
         "references": [c.label for c in controllers if c.reference],
         "reference_aliases": dict(aliases or {}),
@@ -366,7 +368,3 @@ def _overall(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def deterministic_part(scorecard: dict[str, Any]) -> dict[str, Any]:
     """The scorecard without its wall-clock sections (what two runs must agree on)."""
     return {k: v for k, v in scorecard.items() if k not in WALL_SECTIONS}
-
-
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    path.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
