@@ -316,10 +316,20 @@ def _levels(t: np.ndarray, p_ao: np.ndarray) -> tuple[list[tuple[float, float]],
     pad = np.pad(p_ao, (k // 2, k - 1 - k // 2), mode="edge")
     windows = np.lib.stride_tricks.sliding_window_view(pad, k)
     smooth = np.median(windows, axis=1)
-    levels = [(0.0, float(np.round(smooth[0], 2)))]
-    for ti, v in zip(t, smooth, strict=True):
-        if abs(v - levels[-1][1]) >= P_AO_LEVEL_STEP_CMH2O:
-            levels.append((float(ti - t[0]), float(np.round(v, 2))))
+    starts, current = [0], float(smooth[0])
+    for i, v in enumerate(smooth):
+        if abs(v - current) >= P_AO_LEVEL_STEP_CMH2O:
+            starts.append(i)
+            current = float(v)
+    # a ramp crossed in several steps is one change: keep the last start of each run of
+    # starts closer than the window
+    starts = [a for a, nxt in zip(starts, starts[1:] + [len(t) + k], strict=True)
+              if nxt - a >= k or a == 0]
+    ends = starts[1:] + [len(t)]
+    levels = []
+    for a, b in zip(starts, ends, strict=True):
+        inner = p_ao[min(a + k // 2, b - 1): max(b - k // 2, a + 1)]  # away from the ramps
+        levels.append((float(t[a] - t[0]), float(np.round(np.median(inner), 2))))
     if any(lv < 0.0 or lv > 30.0 for _, lv in levels):
         raise FitError(f"P_ao level {levels[0][1]:g} cmH2O is outside the CPAP range [0, 30] "
                        "(is the pressure channel right?)")

@@ -31,6 +31,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from preterm_lung_sim.model.params import PatientParams, to_flat_dict
+from preterm_lung_sim.model.patient import SolverError
 
 from . import identifiability as ident
 from .data import Prepared
@@ -97,6 +98,18 @@ class FitResult:
     cost_prior: float
     cost: float
     subset_at_estimate: list[str] = field(default_factory=list)  # the analysis there
+    prior_name: str = "prior"
+    prior_costs: dict[str, float] = field(default_factory=dict)  # pre-fit cost per prior
+    cov_noise_x: np.ndarray | None = None  # covariance from the noise alone (x units)
+    #: the parameters left at their prior: names, prior values, prior Delta x, and
+    #: d x_hat / d x_fixed (the linear response of the estimates to them)
+    fixed_names: list[str] = field(default_factory=list)
+    fixed_x: np.ndarray | None = None
+    fixed_dx: np.ndarray | None = None
+    fixed_gain: np.ndarray | None = None
+    fitted_params: list[FitParameter] = field(default_factory=list)
+    fixed_params: list[FitParameter] = field(default_factory=list)
+    x_hat: np.ndarray | None = None
     optimizer: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -133,6 +146,7 @@ class FitResult:
             "cost_prior": self.cost_prior, "cost": self.cost,
             "simulations": self.simulations, "wall_s": self.wall_s,
             "subset_at_estimate": self.subset_at_estimate,
+            "prior": self.prior_name, "prior_costs": self.prior_costs,
             "optimizer": self.optimizer,
         }
 
@@ -175,40 +189,69 @@ def _rho(r: np.ndarray) -> float:
     return float((a[1:] @ a[:-1]) / den) if den > 0 else 0.0
 
 
-def fit_recording(data: Prepared, prior: PatientParams, *, candidates: tuple[str, ...] =
-                  CANDIDATES, profile: int = 3, progress: Callable[[str], None] | None = None,
+def _prefit(data: Prepared, prior: PatientParams, sigma: dict[str, float]
+            ) -> tuple[PatientParams, dict[str, Any], dict[str, float], float, int]:
+    """Steps 1-2 for one prior: (fit base, its flat dict, pre-fit values, cost, simulations)."""
+    from preterm_lung_sim.model.params import params_from_mapping
+
+    base = fit_base(prior, data)
+    period = data.period_s
+    rate = 60.0 / period
+    lo_r, hi_r = fit_parameter("breathing.rate_br_min", to_flat_dict(base)).x_bounds
+    if not math.exp(lo_r) <= rate <= math.exp(hi_r):
+        raise FitError(f"breathing rate {rate:.1f} br/min is outside the model's fit range "
+                       f"[{math.exp(lo_r):.0f}, {math.exp(hi_r):.0f}] br/min")
+    base = params_from_mapping({"breathing.rate_br_min": rate}, base)
+    flat = to_flat_dict(base)
+    probe = FitModel(data, base, [], sigma)
+    try:
+        offset0 = _phase_search(probe, period)
+    except SolverError:
+        return base, flat, {}, math.inf, probe.calls
+    forced = [fit_parameter(n, flat) for n in FORCED] + [offset_parameter(offset0, period)]
+    pre = FitModel(data, base, forced, sigma)
+    sol = _solve(pre, pre.x0(), max_nfev=30)
+    ok = pre.predict(sol.x) is not None
+    cost = float(0.5 * np.sum(sol.fun ** 2)) if ok else math.inf
+    return base, flat, pre.values(sol.x), cost, probe.calls + pre.calls
+
+
+def fit_recording(data: Prepared, prior: PatientParams | dict[str, PatientParams], *,
+                  candidates: tuple[str, ...] = CANDIDATES, profile: int = 3,
+                  progress: Callable[[str], None] | None = None,
                   gamma_max: float = ident.GAMMA_MAX) -> FitResult:
-    """Fit ``data`` starting from ``prior`` (see the module docstring)."""
+    """Fit ``data`` starting from ``prior`` (see the module docstring).
+
+    ``prior`` may be several named priors (e.g. the four Table 3 infants): each is
+    pre-fitted (A_mus, rate, offset free) and the one with the lowest cost is used.
+    """
+    from preterm_lung_sim.model.params import params_from_mapping
+
     start = time.perf_counter()
     say = progress or (lambda _msg: None)
-    base = fit_base(prior, data)
-    flat = to_flat_dict(base)
     sigma = {"flow": noise_sigma(data.flow_ml_s, data.flow_ok)}
     if data.p_es_cmh2o is not None and data.p_es_ok is not None:
         sigma["p_es"] = noise_sigma(data.p_es_cmh2o, data.p_es_ok)
     period = data.period_s
-    rate = 60.0 / period
-    lo_r, hi_r = fit_parameter("breathing.rate_br_min", flat).x_bounds
-    if not math.exp(lo_r) <= rate <= math.exp(hi_r):
-        raise FitError(f"breathing rate {rate:.1f} br/min is outside the model's fit range "
-                       f"[{math.exp(lo_r):.0f}, {math.exp(hi_r):.0f}] br/min")
-    from preterm_lung_sim.model.params import params_from_mapping
-
-    base = params_from_mapping({"breathing.rate_br_min": rate}, base)
-    flat = to_flat_dict(base)
+    priors = prior if isinstance(prior, dict) else {"prior": prior}
     sims = 0
-
-    # 1-2: offset search and pre-fit of the forced coordinates
-    say("phase search")
-    probe = FitModel(data, base, [], sigma)
-    offset0 = _phase_search(probe, period)
-    sims += probe.calls
-    forced = [fit_parameter(n, flat) for n in FORCED] + [offset_parameter(offset0, period)]
-    pre = FitModel(data, base, forced, sigma)
-    say("pre-fit of A_mus, rate, offset")
-    sol = _solve(pre, pre.x0(), max_nfev=30)
-    sims += pre.calls
-    pre_vals = pre.values(sol.x)
+    # 1-2: offset search and pre-fit of the forced coordinates (for each prior)
+    best: tuple[float, str] = (math.inf, "")
+    prefits: dict[str, tuple[PatientParams, dict[str, Any], dict[str, float]]] = {}
+    prior_costs: dict[str, float] = {}
+    for name, pp in priors.items():
+        say(f"phase search and pre-fit of A_mus, rate, offset (prior {name})")
+        base, flat, pre_vals, cost, calls = _prefit(data, pp, sigma)
+        sims += calls
+        prefits[name] = (base, flat, pre_vals)
+        prior_costs[name] = cost
+        if cost < best[0]:
+            best = (cost, name)
+    if not math.isfinite(best[0]):
+        raise FitError("the model cannot run at any prior for this recording (solver failure)")
+    prior_name = best[1]
+    prior = priors[prior_name]
+    base, flat, pre_vals = prefits[prior_name]
     base1 = params_from_mapping({n: pre_vals[n] for n in FORCED}, base)
     flat1 = to_flat_dict(base1)
 
@@ -238,6 +281,9 @@ def fit_recording(data: Prepared, prior: PatientParams, *, candidates: tuple[str
         sol2 = _solve(model, sol.x)
         sims += model.calls
     x_hat = sol2.x
+    if model.predict(x_hat) is None:
+        raise FitError("the fit ended where the model cannot run (solver failure); try "
+                       "another --prior")
     point = {**flat, **model.values(x_hat)}
     say("sensitivities at the estimate")
     here = _identify(data, base, point, sigma, candidates, period, gamma_max)
@@ -295,7 +341,11 @@ def fit_recording(data: Prepared, prior: PatientParams, *, candidates: tuple[str
         rho=rho, inflation=inflation, predicted=predicted, n_samples=n, simulations=sims,
         wall_s=time.perf_counter() - start, cost_prior=cost_prior,
         cost=float(0.5 * np.sum(rw ** 2)),
-        subset_at_estimate=here.idn.selected,
+        subset_at_estimate=here.idn.selected, cov_noise_x=cov_noise,
+        prior_name=prior_name, prior_costs=prior_costs,
+        fixed_names=[names_all[i] for i in rest], fixed_x=here.x[rest],
+        fixed_dx=here.prior_dx[rest], fixed_gain=gain, fitted_params=list(model.params),
+        fixed_params=[here.params[i] for i in rest], x_hat=x_hat,
         optimizer={"status": int(sol2.status), "message": str(sol2.message),
                    "nfev": int(sol.nfev + (sol2.nfev if sol2 is not sol else 0))})
 
@@ -307,6 +357,8 @@ class _Here:
     names: list[str]
     dy_dx: np.ndarray
     prior_dx: np.ndarray
+    x: np.ndarray
+    params: list[FitParameter]
 
 
 def _interval(prm: FitParameter, x: float, se: float, lo: float, hi: float
@@ -337,7 +389,8 @@ def _identify(data: Prepared, base: PatientParams, point: dict[str, Any],
     idn = ident.select(model.names, dy, model.weights, scales,
                        np.array([p.prior_dx for p in params]), forced=[*FORCED, OFFSET],
                        inflation=_inflation(model, r_nat), gamma_max=gamma_max)
-    return _Here(idn, model.calls, model.names, dy, np.array([p.prior_dx for p in params]))
+    return _Here(idn, model.calls, model.names, dy, np.array([p.prior_dx for p in params]), x,
+                 params)
 
 
 def _channels(data: Prepared) -> list[tuple[np.ndarray, np.ndarray]]:
