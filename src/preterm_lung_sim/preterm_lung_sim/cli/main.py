@@ -18,7 +18,7 @@ __all__ = ["CliError", "build_parser", "main", "user_errors"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import cohort_cmds, model_cmds, monitor_cmds, recording_cmds, trial_cmds
+    from . import cohort_cmds, fit_cmds, model_cmds, monitor_cmds, recording_cmds, trial_cmds
 
     parser = argparse.ArgumentParser(
         prog="preterm-lung",
@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     cohort_cmds.add_parsers(sub)
     trial_cmds.add_parsers(sub)
     monitor_cmds.add_parsers(sub)
+    fit_cmds.add_parsers(sub)
     return parser
 
 
