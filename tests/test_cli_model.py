@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from preterm_lung_sim.interface.scenario import load_scenario
-from preterm_lung_sim.model.steady_state import KEYS
+from preterm_lung_sim.paper.steady_state import KEYS
 from preterm_lung_sim.runner.engine import run_scenario
 
 REPO = Path(__file__).resolve().parents[1]

@@ -23,9 +23,9 @@ from preterm_lung_sim.interface.scenario import DEFAULT_HORIZON_H, Scenario, loa
 from preterm_lung_sim.model import stability as stab
 from preterm_lung_sim.model.params import PatientParams
 from preterm_lung_sim.model.scenarios import TABLE5
-from preterm_lung_sim.model.steady_state import KEYS, steady_state
 from preterm_lung_sim.paper import calibration as cal
 from preterm_lung_sim.paper.reproduce import reproduction_report, stability_markdown
+from preterm_lung_sim.paper.steady_state import KEYS, steady_state
 from preterm_lung_sim.paper.table5 import run_table5, table5_markdown
 from preterm_lung_sim.recording.batch import record_run
 from preterm_lung_sim.runner.engine import run_scenario

@@ -7,7 +7,7 @@ import time
 from preterm_lung_sim import __version__
 from preterm_lung_sim.interface.scenario import load_scenario
 from preterm_lung_sim.model import stability as stab
-from preterm_lung_sim.model.steady_state import KEYS, TABLE4, paper_value, steady_state
+from preterm_lung_sim.paper.steady_state import KEYS, TABLE4, paper_value, steady_state
 
 from . import calibration as cal
 from .table5 import fmt, run_table5, table5_effects, table5_markdown, table5_summary

@@ -13,10 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from . import breath_loop as bl
-from .params import PatientParams
-from .patient import SAMPLE_COLUMNS, Patient, SolverError
-from .static_curves import resting_point
+from preterm_lung_sim.interface.scenario import Scenario
+from preterm_lung_sim.model import breath_loop as bl
+from preterm_lung_sim.model.params import PatientParams
+from preterm_lung_sim.model.patient import SAMPLE_COLUMNS, SolverError
+from preterm_lung_sim.model.static_curves import resting_point
+from preterm_lung_sim.runner.engine import BREATHS, Cut, Engine
 
 #: Table 4, per preset: (value) or (low, high) as printed (P_pl of the last column
 #: printed "0 to 6.4" is read as 0 to -6.4, a sign typo).
@@ -52,8 +54,8 @@ class SteadyStateError(SolverError):
     """The periodic steady state was not reached (EELV still changing)."""
 
 
-def settle(patient: Patient, max_breaths: int = 400, tol_ml: float = 1e-7) -> np.ndarray:
-    """Breathe until EELV repeats to ``tol_ml``; return that breath's metrics row.
+def settle(engine: Engine, max_breaths: int = 400, tol_ml: float = 1e-7) -> np.ndarray:
+    """Breathe (one breath per step) until EELV repeats to ``tol_ml``; return that breath.
 
     Raises SteadyStateError if EELV still changes after ``max_breaths`` breaths
     (e.g. a patient that never settles), instead of returning the last breath.
@@ -61,7 +63,9 @@ def settle(patient: Patient, max_breaths: int = 400, tol_ml: float = 1e-7) -> np
     last = None
     change = float("nan")
     for _ in range(max_breaths):
-        row = patient.run_breaths(1, stop_on_failure=False)[0]
+        step = engine.step()
+        assert step is not None and len(step.breaths) == 1  # no horizon, no stop at failure
+        row = step.breaths[0]
         if last is not None:
             change = abs(row[bl.M_EELV] - last[bl.M_EELV])
             if change < tol_ml:
@@ -79,10 +83,12 @@ def steady_state(params: PatientParams, sample_period_s: float = 0.001,
     Raises SteadyStateError if EELV has not converged within ``max_breaths``.
     """
     p = params.replace(volume_loss={"enabled": False})
-    patient = Patient(p)
-    settle(patient, max_breaths)
+    engine = Engine(Scenario("steady state", p), cut=BREATHS, stop_on_failure=False)
+    settle(engine, max_breaths)
     period = 60.0 / p.breathing.rate_br_min
-    chunk = patient.advance(period, sample_period_s)
+    engine.cut = Cut(chunk_s=period, sample_rate_hz=1.0 / sample_period_s, max_breaths=1)
+    chunk = engine.step()
+    assert chunk is not None
     row = chunk.breaths[-1]
     col = {name: chunk.samples[:, i] for i, name in enumerate(SAMPLE_COLUMNS)}
     rest = resting_point(params)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 
 from preterm_lung_sim.model.scenarios import preset_params
-from preterm_lung_sim.model.steady_state import (
+from preterm_lung_sim.paper.steady_state import (
     KEYS,
     PAPER_ROWS,
     TABLE4,
