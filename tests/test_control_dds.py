@@ -151,3 +151,26 @@ def test_truth_reader_in_a_device_trial_is_a_fault(ros_env: dict[str, str],
     assert entry["status"] == "fault"
     assert entry["fault"]["kind"] == "controller_reads_truth"
     assert "subscribes to breath" in entry["fault"]["detail"]
+
+
+def test_plain_rclpy_device_controller_equals_its_class(ros_env: dict[str, str],
+                                                        tmp_path: Path) -> None:
+    """examples/device_cpap_controller.py (plain rclpy, device_breath only) = the vt_drop
+    class with the same rule in process: same TTF and commands."""
+    from preterm_lung_sim.control import load_controller
+    from preterm_lung_sim.control.loop import run_policy
+    from preterm_lung_sim.trial.suite import load_suite
+
+    example = REPO / "examples" / "device_cpap_controller.py"
+    res = _suite_trial(ros_env, tmp_path / "ex", [
+        "--controller", f"{REPO / '.venv' / 'bin' / 'python'} {example}", "--label", "example"],
+        ["--observation", "device", "--noise-seed", "3", "--max-horizon-h", "0.3"], 218)
+    over_dds = res["example"]
+    assert over_dds["lockstep"] and over_dds["fault"] is None, over_dds
+    scen = next(s for s in load_suite("smoke").scenarios if s.name == SCENARIO)
+    ctl = load_controller("vt_drop", "fraction=0.85,baseline_breaths=60,window_breaths=20")
+    local = run_policy(ctl, scen.resolved(), "device", seed=3, horizon_s=HORIZON_H * 3600.0)
+    assert over_dds["ttf_s"] == local.outcome.ttf_s
+    assert over_dds["commands_applied"] == len(local.commands)
+    if local.cpap_commands:
+        assert over_dds["cpap_onset_s"] == pytest.approx(local.cpap_commands[0][0], abs=1e-6)
