@@ -48,9 +48,10 @@ def _one(**entry: object) -> dict[str, object]:
     ({"variant": "fast"}, "variant = 'fast' must be one of constant, variable, variable_apnea"),
     ({"parameters": {"chest_wall.d_w_cmh2o": -1.0}},
      "parameters: parameter 'chest_wall.d_w_cmh2o' = -1.0 is outside the allowed range"),
-    ({"events": [{"at_s": 10, "apnea_s": 0}]}, "event 1: apnea_s = 0 must be a number in (0"),
-    ({"events": [{"at_s": 10, "snore": 1}]}, "needs exactly one of apnea_s, set, "
-                                               "larynx_resistance_cmh2o_s_l (got snore)"),
+    ({"events": [{"at_s": 10, "apnea_s": 0}]}, "event 1.apnea_s = 0 is outside the allowed"),
+    ({"events": [{"at_s": 10, "snore": 1}]}, "expected exactly one of apnea_s, set, "
+                                               "larynx_resistance_cmh2o_s_l, cpap_pressure_cmh2o"),
+    ({"events": [{"at_s": 10, "cpap_pressure_cmh2o": 5}]}, "controller under test sets CPAP"),
     ({"events": [{"at_s": 10, "larynx_resistance_cmh2o_s_l": 0.0}]},
      "larynx_resistance = 0.0 cmH2O s/L is outside the accepted range [1, 5000]"),
     ({"controller_parameters": {"x": [1, 2]}}, "controller_parameters must map"),

@@ -59,6 +59,8 @@ from .contract import PATIENT_PARAM_BY_NAME, is_standard
 EVENT_KINDS = ("apnea_s", "set", "larynx_resistance_cmh2o_s_l", "cpap_pressure_cmh2o")
 MAX_APNEA_S = 600.0
 DEFAULT_HORIZON_H = 60.0
+#: Longest horizon a scenario, a suite or a cohort arm may ask for (simulated hours).
+MAX_HORIZON_H = 1000.0
 _BASE_KEYS = ("preset", "scenario", "table5")
 _SPECIAL = frozenset({*_BASE_KEYS, "variant", "parameters", "horizon_h", "events", "name",
                       "description"})
@@ -127,7 +129,7 @@ def parse_events(raw: Any, source: str) -> tuple[Event, ...]:
             raise ParameterError(f"{where}: expected exactly one of {', '.join(EVENT_KINDS)} "
                                  f"besides 'at_s' (got {', '.join(map(str, kinds)) or 'none'})")
         kind = kinds[0]
-        at_s = _number(f"{where}.at_s", entry["at_s"], 0.0, 1e9)
+        at_s = _number(f"{where}.at_s", entry["at_s"], 0.0, MAX_HORIZON_H * 3600.0)
         value = entry[kind]
         if kind == "apnea_s":
             value = _number(f"{where}.apnea_s", value, 1e-3, MAX_APNEA_S)
@@ -245,7 +247,7 @@ def _from_mapping(mapping: dict[str, Any], source: str, overrides: Mapping[str, 
     model.update(dict(overrides or {}))
     horizon_s = base.horizon_s
     if flat_top.get("horizon_h") is not None:  # 0 = none (as the node parameter)
-        horizon_h = _number(f"{source}: horizon_h", flat_top["horizon_h"], 0.0, 1e4)
+        horizon_h = _number(f"{source}: horizon_h", flat_top["horizon_h"], 0.0, MAX_HORIZON_H)
         horizon_s = horizon_h * 3600.0 if horizon_h > 0.0 else horizon_s
     events = base.events + parse_events(flat_top.get("events"), source)
     name = str(flat_top.get("name") or (stem if stem != "scenario" else base.name))

@@ -42,38 +42,25 @@ from typing import Any
 
 import yaml
 
+from preterm_lung_sim.interface.scenario import MAX_HORIZON_H, Event, load_scenario, parse_events
 from preterm_lung_sim.model.params import (
     ParameterError,
     PatientParams,
     check_value,
     flatten,
 )
-from preterm_lung_sim.model.patient import check_command
 from preterm_lung_sim.model.scenarios import TABLE5, VARIANTS, config_dir
 
 SCENARIO_KEYS = frozenset({"name", "preset", "table5", "variant", "parameters", "horizon_h",
                            "events", "controller_parameters", "trigger_frec", "description"})
 SUITE_KEYS = frozenset({"name", "description", "scenarios"})
 EVENT_ACTIONS = ("apnea_s", "set", "larynx_resistance_cmh2o_s_l")
-MAX_HORIZON_H = 1000.0
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 NO_TRIGGER = {"interventions.cpap_trigger_f_rec": 0.0}
 
 
 class SuiteError(ValueError):
     """A suite that cannot be loaded (one line: suite, entry, key, allowed values)."""
-
-
-@dataclass(frozen=True)
-class Event:
-    """One timeline event at simulated time ``at_s``."""
-
-    at_s: float
-    action: str  # one of EVENT_ACTIONS
-    value: Any  # seconds, {param: value} or cmH2O s/L
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"at_s": self.at_s, self.action: self.value}
 
 
 @dataclass(frozen=True)
@@ -98,8 +85,6 @@ class TrialScenario:
     def resolved(self) -> Any:
         """The scenario through the patient node's own resolver
         (:func:`preterm_lung_sim.interface.scenario.load_scenario`)."""
-        from preterm_lung_sim.interface.scenario import load_scenario
-
         return load_scenario(self.scenario_mapping())
 
     def scenario_mapping(self) -> dict[str, Any]:
@@ -112,14 +97,14 @@ class TrialScenario:
         out["variant"] = self.variant
         out["parameters"] = {**self.parameters, **NO_TRIGGER}
         out["horizon_h"] = self.horizon_s / 3600.0
-        out["events"] = [e.to_dict() for e in self.events]
+        out["events"] = [e.to_mapping() for e in self.events]
         return out
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "preset": self.preset, "table5": self.table5,
                 "variant": self.variant, "parameters": self.parameters,
                 "horizon_h": self.horizon_s / 3600.0,
-                "events": [e.to_dict() for e in self.events],
+                "events": [e.to_mapping() for e in self.events],
                 "controller_parameters": self.controller_parameters,
                 "trigger_frec": self.trigger_frec, "description": self.description}
 
@@ -242,29 +227,19 @@ def _overrides(where: str, key: str, value: Any) -> dict[str, Any]:
 
 
 def parse_event(entry: Any, where: str) -> Event:
-    """One timeline event: ``at_s`` and exactly one action."""
-    if not isinstance(entry, Mapping) or "at_s" not in entry:
-        raise SuiteError(f"{where}: expected a mapping with at_s and one of "
+    """One timeline event, checked as a scenario file's (one rule for every path).
+
+    CPAP events are refused: in a trial the controller under test sets CPAP.
+    """
+    try:
+        (event,) = parse_events([entry], where)
+    except ParameterError as exc:
+        raise SuiteError(str(exc).replace(": events[0]", "", 1)) from None
+    if event.kind not in EVENT_ACTIONS:
+        raise SuiteError(f"{where}: a {event.kind} event is not allowed in a trial suite (the "
+                         f"controller under test sets CPAP); allowed: "
                          f"{', '.join(EVENT_ACTIONS)}")
-    at_s = _number(where, "at_s", entry["at_s"], 0.0, MAX_HORIZON_H * 3600.0)
-    actions = [k for k in entry if k != "at_s"]
-    if len(actions) != 1 or actions[0] not in EVENT_ACTIONS:
-        raise SuiteError(f"{where}: needs exactly one of {', '.join(EVENT_ACTIONS)} "
-                         f"(got {', '.join(map(str, actions)) or 'none'})")
-    action = actions[0]
-    value = entry[action]
-    if action == "apnea_s":
-        value = _number(where, "apnea_s", value, 0.0, 3600.0, open_lo=True)
-    elif action == "set":
-        value = _overrides(where, "set", value)
-        if not value:
-            raise SuiteError(f"{where}: set must name at least one parameter")
-    else:
-        try:
-            value = check_command("larynx_resistance", value)
-        except ParameterError as exc:
-            raise SuiteError(f"{where}: {exc}") from None
-    return Event(at_s, action, value)
+    return event
 
 
 def parse_scenario(entry: Any, where: str) -> TrialScenario:
