@@ -19,11 +19,13 @@ import tempfile
 import time
 
 import numpy as np
+from numba import njit
 from scipy.integrate import solve_ivp
 
 from preterm_lung_sim.model import breath_loop as bl
 from preterm_lung_sim.model import equations as eq
-from preterm_lung_sim.model.patient import Patient, initial_state
+from preterm_lung_sim.model import state as st
+from preterm_lung_sim.model.patient import Patient
 from preterm_lung_sim.model.scenarios import TABLE5, preset_params
 
 N_BREATHS = 20000
@@ -54,23 +56,47 @@ def us_per_breath(preset: str, n: int = N_BREATHS) -> tuple[float, float]:
     return best / n * 1e6, 60.0 / params.breathing.rate_br_min
 
 
+@njit(cache=True)
+def _rhs(t: float, y: np.ndarray, constants: np.ndarray, state: np.ndarray,
+         out: np.ndarray) -> None:
+    # Records go in as (1,) arrays: numba unboxes an array in ~3 us, a bare record
+    # scalar in ~25-50 us, which would slow the baseline by the call cost alone.
+    eq.rhs(t, y, constants[0], state[0], out)
+
+
+@njit(cache=True)
+def _jacobian(t: float, y: np.ndarray, constants: np.ndarray, state: np.ndarray,
+              jac: np.ndarray, dfdt: np.ndarray) -> None:
+    eq.jacobian(t, y, constants[0], state[0], jac, dfdt)
+
+
+@njit(cache=True)
+def _alveolar_volumes(p_el: np.ndarray, constants: np.ndarray,
+                      state: np.ndarray) -> np.ndarray:
+    out = np.empty(p_el.shape[0])
+    for i in range(p_el.shape[0]):
+        out[i] = eq.lung_volume(p_el[i], constants[0], state[0])
+    return out
+
+
 def scipy_bdf_ms_per_breath(preset: str, n: int = 20, rtol: float = 1e-6,
                             atol: float = 1e-8) -> tuple[float, float]:
     """solve_ivp(BDF) breath by breath from the carried end state; (ms/breath, V_T)."""
     params = preset_params(preset).replace(volume_loss={"enabled": False})
-    p = eq.pack(params)
+    constants = st.constants(params)
+    state = st.initial(params, constants)
     period = 60.0 / params.breathing.rate_br_min
     f, jac, dfdt = np.zeros(4), np.zeros((4, 4)), np.zeros(4)
 
     def fun(t: float, y: np.ndarray) -> np.ndarray:
-        eq.rhs(t, y, p, f)
+        _rhs(t, y, constants, state, f)
         return f.copy()
 
     def jacobian(t: float, y: np.ndarray) -> np.ndarray:
-        eq.jacobian(t, y, p, jac, dfdt)
+        _jacobian(t, y, constants, state, jac, dfdt)
         return jac.copy()
 
-    y = initial_state(params)
+    y = st.initial_y(params)
     fun(0.0, y)
     jacobian(0.0, y)
     start = time.perf_counter()
@@ -81,8 +107,8 @@ def scipy_bdf_ms_per_breath(preset: str, n: int = 20, rtol: float = 1e-6,
         tt = np.linspace(0.0, period, 2001)
         yy = sol.sol(tt)
         # The product's V_T: alveolar V_A(EI) - V_A(EE), EI/EE at max/min total volume.
-        v_a = np.array([eq.lung_volume(yy[2, i], p) for i in range(tt.size)])
-        v = v_a + yy[1]
+        v_a = _alveolar_volumes(np.ascontiguousarray(yy[st.PEL]), constants, state)
+        v = v_a + yy[st.VCOL]
         v_t = float(v_a[int(np.argmax(v))] - v_a[int(np.argmin(v))])
         y = sol.y[:, -1]
     return (time.perf_counter() - start) / n * 1e3, v_t

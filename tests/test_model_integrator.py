@@ -14,43 +14,44 @@ from scipy.integrate import solve_ivp
 
 from preterm_lung_sim.model import equations as eq
 from preterm_lung_sim.model import integrator as ig
-from preterm_lung_sim.model.patient import initial_state
+from preterm_lung_sim.model import state as st
 from preterm_lung_sim.model.scenarios import preset_params
 
 
 def problem(preset: str, p_ao_cmh2o: float = 0.0):
     params = preset_params(preset)
-    p = eq.pack(params)
-    p[eq.PAO] = p_ao_cmh2o
-    y0 = initial_state(params)
+    constants = st.constants(params)
+    state = st.initial(params, constants)
+    c, s = constants[0], state[0]
+    s["p_ao_cmh2o"] = p_ao_cmh2o
+    y0 = st.initial_y(params)
     n = len(y0)
 
     def f(t: float, y: np.ndarray) -> np.ndarray:
         out = np.empty(n)
-        eq.rhs(t, np.ascontiguousarray(y), p, out)
+        eq.rhs(t, np.ascontiguousarray(y), c, s, out)
         return out
 
     def jac(t: float, y: np.ndarray) -> np.ndarray:
         out, dfdt = np.empty((n, n)), np.empty(n)
-        eq.jacobian(t, np.ascontiguousarray(y), p, out, dfdt)
+        eq.jacobian(t, np.ascontiguousarray(y), c, s, out, dfdt)
         return out
 
-    return p, y0, f, jac
+    return (c, s), y0, f, jac
 
 
 @pytest.mark.parametrize("preset,p_ao", [("high_cw", 0.0), ("low_cw", 5.0),
                                          ("high_cw_braking", 0.0)])
 def test_one_breath_matches_radau(preset: str, p_ao: float) -> None:
-    p, y0, f, jac = problem(preset, p_ao)
-    period = float(p[eq.PERIOD])
+    (c, s), y0, f, jac = problem(preset, p_ao)
+    c["rtol"], c["atol"], c["max_step_s"] = 1e-8, 1e-10, 0.01
+    period = float(s["period_s"])
     times = np.linspace(0.0, period, 11)[1:]
     y = y0.copy()
-    stats = np.zeros(ig.N_STATS)
-    acc = ig.new_accumulator()
     ours = []
     t = 0.0
     for t_next in times:
-        assert ig.integrate(t, t_next, y, p, 1e-8, 1e-10, 0.01, stats, acc) == ig.OK
+        assert ig.integrate(t, t_next, y, c, s) == ig.OK
         ours.append(y.copy())
         t = t_next
     ref = solve_ivp(f, (0.0, period), y0, method="Radau", jac=jac, t_eval=times,
@@ -62,9 +63,9 @@ def test_one_breath_matches_radau(preset: str, p_ao: float) -> None:
 
 
 def test_analytic_jacobian_matches_finite_differences() -> None:
-    p, y0, f, jac = problem("high_cw")
+    (_, s), y0, f, jac = problem("high_cw")
     rng = np.random.default_rng(1)
-    for tau in rng.uniform(0.0, float(p[eq.PERIOD]), 5):
+    for tau in rng.uniform(0.0, float(s["period_s"]), 5):
         y = y0 * (1.0 + 0.05 * rng.standard_normal(len(y0)))
         y[1] = abs(y[1]) + 0.01  # V_c > 0
         num = np.empty((len(y), len(y)))

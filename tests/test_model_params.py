@@ -111,10 +111,10 @@ def test_commands_outside_accepted_range_are_rejected(setter: str, value: float)
     from preterm_lung_sim.model.patient import Patient
 
     patient = Patient(preset_params("high_cw"))
-    before = patient.p.copy()
+    before = patient.state.tobytes()
     with pytest.raises(ParameterError, match="outside the accepted range"):
         getattr(patient, setter)(value)
-    assert (patient.p == before).all()
+    assert patient.state.tobytes() == before
 
 
 @pytest.mark.parametrize("c_w", [-2.0, 0.0, 0.7, 3.0])

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from preterm_lung_sim.model import breath_loop as bl
-from preterm_lung_sim.model import equations as eq
 from preterm_lung_sim.model.params import ParameterError, PatientParams
 from preterm_lung_sim.model.patient import SAMPLE_COLUMNS, Patient
 from preterm_lung_sim.model.scenarios import preset_params
@@ -86,14 +85,15 @@ def test_volume_loss_state_and_commands_survive_an_update(high_cw: PatientParams
     rows = patient.run_breaths(300)
     patient.set_airway_opening_pressure(4.0)
     patient.set_larynx_resistance(150.0)
-    c_f, d_f, gamma = patient.p[eq.CF], patient.p[eq.DF], patient.p[eq.GAMMA]
+    curve = ("c_f_cmh2o", "d_f_cmh2o", "gamma")
+    c_f, d_f, gamma = (patient.state[0][n] for n in curve)
     assert c_f > high_cw.lung.c_f_cmh2o  # volume loss has moved the curve
     t, index, y = patient.t_s, patient.breath_index, patient.y.copy()
     patient.update_parameters({"breathing.a_mus_cmh2o": 2.0, "chest_wall.d_w_cmh2o": 1.0,
                                "upper_airway.r_u_m_cmh2o_s_l": 25.0})
     assert (patient.t_s, patient.breath_index) == (t, index)
     np.testing.assert_array_equal(patient.y, y)
-    assert (patient.p[eq.CF], patient.p[eq.DF], patient.p[eq.GAMMA]) == (c_f, d_f, gamma)
+    assert tuple(patient.state[0][n] for n in curve) == (c_f, d_f, gamma)
     assert patient.p_ao_cmh2o == 4.0
     assert patient.larynx_resistance_cmh2o_s_l == pytest.approx(150.0, rel=1e-12)
     nxt = patient.run_breaths(1)[0]
@@ -147,12 +147,12 @@ def test_refused_updates_name_the_parameter_and_change_nothing(
         high_cw: PatientParams, overrides: dict[str, Any], needle: str) -> None:
     patient = Patient(high_cw)
     patient.advance(3.3)
-    p_before, sc_before = patient.p.copy(), patient.sc.copy()
+    c_before, s_before = patient.constants.copy(), patient.state.copy()
     with pytest.raises(ParameterError, match=needle.replace("(", r"\(").replace(")", r"\)")):
         patient.update_parameters(overrides)
     assert patient.params == high_cw
-    np.testing.assert_array_equal(patient.p, p_before)
-    np.testing.assert_array_equal(patient.sc, sc_before)
+    assert patient.constants.tobytes() == c_before.tobytes()
+    assert patient.state.tobytes() == s_before.tobytes()
 
 
 def test_apnea_at_a_breath_boundary_is_no_breathing_for_its_duration(
@@ -189,11 +189,11 @@ def test_apnea_requested_mid_breath_starts_at_the_next_boundary(
 def test_apnea_is_not_a_breath_for_the_volume_loss(high_cw: PatientParams) -> None:
     patient = Patient(high_cw)
     patient.run_breaths(50)
-    c_f = patient.p[eq.CF]
+    c_f = patient.state[0]["c_f_cmh2o"]
     patient.start_apnea(30.0)
     row = patient.run_breaths(1)[0]
     assert row[bl.M_APNEA] == 1.0 and not patient.failed
-    assert patient.p[eq.CF] == c_f  # no volume-loss update for the apnea
+    assert patient.state[0]["c_f_cmh2o"] == c_f  # no volume-loss update for the apnea
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, 600.5, math.inf, math.nan, True, "20"])
@@ -201,4 +201,4 @@ def test_apnea_duration_validated(high_cw: PatientParams, bad: Any) -> None:
     patient = Patient(high_cw)
     with pytest.raises(ParameterError, match=r"apnea duration_s .* \(0, 600\]"):
         patient.start_apnea(bad)
-    assert patient.ls[bl.LS_APNEA_REQUEST] == 0.0 and patient.ls[bl.LS_IN_APNEA] == 0.0
+    assert patient.state[0]["apnea_request_s"] == 0.0 and not patient.state[0]["in_apnea"]

@@ -12,6 +12,9 @@ state vectors), before the state got names::
     PYTHONPATH=/work/scratch/base/src/preterm_lung_sim \
         .venv/bin/python tests/test_model_reference.py --write
 
+(not under ``scripts/with_ros_env``: the ROS overlay puts the workspace's own
+copy of the package first on PYTHONPATH).
+
 :func:`reference_runs` uses only ``Patient``'s public API, so the same code
 drives the old and the new model.  A change of the integration order, of the
 state layout or of a constant shows up here as a difference of a few ulp; a

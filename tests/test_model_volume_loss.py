@@ -100,7 +100,6 @@ def test_open_fraction_normalisation_and_d_f_rate() -> None:
 
 def test_fixed_recruitment_offset_survives_volume_loss() -> None:
     """lung.alpha_from_beta false: alpha stays put while c_F, d_F move (F_rec(0) drifts)."""
-    from preterm_lung_sim.model import equations as eq
     from preterm_lung_sim.model.patient import Patient
     from preterm_lung_sim.model.scenarios import preset_params
 
@@ -111,5 +110,5 @@ def test_fixed_recruitment_offset_survives_volume_loss() -> None:
     derived = Patient(preset_params("high_cw").replace(volume_loss=loss))
     fixed.run_breaths(100)
     derived.run_breaths(100)
-    assert fixed.p[eq.ALPHA] == 0.0 and fixed.p[eq.CF] > 0.1
-    assert derived.p[eq.ALPHA] != derived.params.alpha  # re-derived from beta
+    assert fixed.state[0]["alpha"] == 0.0 and fixed.state[0]["c_f_cmh2o"] > 0.1
+    assert derived.state[0]["alpha"] != derived.params.alpha  # re-derived from beta

@@ -1,9 +1,10 @@
 """State equations (4) with the Appendix's loop signs, analytic Jacobian, outputs.
 
-State vector ``y = [V_dot, V_c, P_el, P_ve]`` (ml/s, ml, cmH2O, cmH2O).
-Parameters travel as one float64 vector ``p`` in internal units; the index
-constants below name its slots and :func:`pack` fills it from
-:class:`~preterm_lung_sim.model.params.PatientParams`.
+State vector ``y = [V_dot, V_c, P_el, P_ve]`` (ml/s, ml, cmH2O, cmH2O; slots
+:data:`~.state.FLOW` ... :data:`~.state.PVE`). Every function takes the
+infant's constants ``c`` and the state in force ``s`` (c_F, d_F, gamma, alpha,
+A_mus, period, P_ao, the expiratory larynx): the named records of
+:mod:`.state`, in internal units.
 
 Equations as implemented (docs/model.md explains the sign choice)::
 
@@ -34,23 +35,7 @@ from .constitutive import (
     small_airway_resistance,
     transmural_pressure,
 )
-from .params import PatientParams
-
-# ---- parameter vector slots (internal units) --------------------------------
-TLC, RV, VC, K = 0, 1, 2, 3
-ALPHA, GAMMA, CF, DF = 4, 5, 6, 7
-AW, BW, CW, DW = 8, 9, 10, 11
-VCMAX, CC, DC, KC = 12, 13, 14, 15
-RSM, RSD, KS = 16, 17, 18
-IU, RUM_I, KU_I, RUM_E, KU_E = 19, 20, 21, 22, 23
-CVE, RVE = 24, 25
-PAO, AMUS, PERIOD = 26, 27, 28
-BETA = 29
-N_PARAMS = 30
-
-# ---- state slots --------------------------------------------------------------
-FLOW, VCOL, PEL, PVE = 0, 1, 2, 3
-N_STATE = 4
+from .state import FLOW, PEL, PVE, VCOL, Record
 
 # ---- output slots (one sample of the derived signals) -----------------------
 (
@@ -66,141 +51,110 @@ OUTPUT_NAMES = (
 )
 
 
-def pack(p: PatientParams) -> np.ndarray:
-    """Parameter vector in internal units: the one place units are converted."""
-    v = np.zeros(N_PARAMS)
-    v[TLC], v[RV], v[VC], v[K] = p.volumes.tlc_ml, p.volumes.rv_ml, p.vc_ml, p.lung.k_per_cmh2o
-    v[BETA], v[GAMMA] = p.lung.beta, p.lung.gamma
-    v[CF], v[DF], v[ALPHA] = p.lung.c_f_cmh2o, p.lung.d_f_cmh2o, p.alpha
-    v[AW], v[BW], v[CW], v[DW] = p.a_w_ml, p.b_w_ml, p.chest_wall.c_w_cmh2o, p.chest_wall.d_w_cmh2o
-    ca = p.collapsible_airway
-    v[VCMAX], v[CC], v[DC] = ca.v_c_max_ml, ca.c_c_cmh2o, ca.d_c_cmh2o
-    v[KC] = ca.k_c_cmh2o_s_l * units.PER_L_TO_PER_ML
-    sa = p.small_airways
-    v[RSM] = sa.r_s_m_cmh2o_s_l * units.PER_L_TO_PER_ML
-    v[RSD] = sa.r_s_d_cmh2o_s_l * units.PER_L_TO_PER_ML
-    v[KS] = sa.k_s
-    ua = p.upper_airway
-    v[IU] = ua.i_u_cmh2o_s2_l * units.PER_L_TO_PER_ML
-    v[RUM_I] = ua.r_u_m_cmh2o_s_l * units.PER_L_TO_PER_ML
-    v[KU_I] = ua.k_u_cmh2o_s2_l2 * units.PER_L2_TO_PER_ML2
-    set_larynx(v, ua.expiratory_r_u_m_cmh2o_s_l)
-    v[CVE] = p.viscoelastic.c_ve_l_cmh2o * units.L_TO_ML
-    v[RVE] = p.viscoelastic.r_ve_cmh2o_s_l * units.PER_L_TO_PER_ML
-    v[PAO] = p.interventions.p_ao_cmh2o
-    v[AMUS] = p.breathing.a_mus_cmh2o
-    v[PERIOD] = 60.0 / p.breathing.rate_br_min
-    return v
-
-
-def set_larynx(v: np.ndarray, expiratory_r_u_m_cmh2o_s_l: float) -> None:
-    """Expiratory R_u,m (cmH2O s/L); K_u during expiration scales by the same factor.
-
-    Table 3: braking is R_u,m 20 -> 200 together with K_u 60 -> 600.
-    """
-    factor = expiratory_r_u_m_cmh2o_s_l * units.PER_L_TO_PER_ML / v[RUM_I]
-    v[RUM_E] = v[RUM_I] * factor
-    v[KU_E] = v[KU_I] * factor
-
-
 @njit(cache=True)
-def lung_volume(p_el: float, p: np.ndarray) -> float:
+def lung_volume(p_el: float, c: Record, s: Record) -> float:
     """V_A(P_el) of Eq (10) with the current recruitment parameters."""
-    return alveolar_volume(p_el, p[VC], p[K], p[RV], p[ALPHA], p[GAMMA], p[CF], p[DF])
+    return alveolar_volume(p_el, c.vc_ml, c.k_per_cmh2o, c.rv_ml, s.alpha, s.gamma,
+                           s.c_f_cmh2o, s.d_f_cmh2o)
 
 
 @njit(cache=True)
-def upper_airway_terms(flow: float, p: np.ndarray) -> tuple[float, float]:
+def upper_airway_terms(flow: float, c: Record, s: Record) -> tuple[float, float]:
     """R_u (Eq 5, expiratory values when flow < 0) and d(R_u V_dot)/dV_dot."""
     if flow >= 0.0:
-        rum, ku = p[RUM_I], p[KU_I]
+        rum, ku = c.r_u_m_cmh2o_s_ml, c.k_u_cmh2o_s2_ml2
     else:
-        rum, ku = p[RUM_E], p[KU_E]
+        rum, ku = s.r_u_m_e_cmh2o_s_ml, s.k_u_e_cmh2o_s2_ml2
     a = abs(flow)
     return rum + ku * a, rum + 2.0 * ku * a
 
 
 @njit(cache=True)
-def loop_terms(tau: float, y: np.ndarray,
-               p: np.ndarray) -> tuple[float, float, float, float, float, float, float]:
+def loop_terms(tau: float, y: np.ndarray, c: Record,
+               s: Record) -> tuple[float, float, float, float, float, float, float]:
     """V_A, P_cw, P_tm, P_mus, R_s, R_c, R_u of one state (Eqs 5-13), internal units."""
-    flow, v_c, p_el = y[0], y[1], y[2]
-    v_a = lung_volume(p_el, p)
-    p_cw = chest_wall_pressure(v_a + v_c, p[AW], p[BW], p[CW], p[DW])
-    p_tm = transmural_pressure(v_c, p[VCMAX], p[CC], p[DC])
-    p_mus = muscle_pressure(tau, p[PERIOD], p[AMUS])
-    r_s = small_airway_resistance(v_a, p[RSM], p[RSD], p[KS], p[RV], p[TLC])
-    r_c = collapsible_airway_resistance(v_c, p[KC], p[VCMAX])
-    r_u = upper_airway_terms(flow, p)[0]
+    flow, v_c, p_el = y[FLOW], y[VCOL], y[PEL]
+    v_a = lung_volume(p_el, c, s)
+    p_cw = chest_wall_pressure(v_a + v_c, c.a_w_ml, c.b_w_ml, c.c_w_cmh2o, c.d_w_cmh2o)
+    p_tm = transmural_pressure(v_c, c.v_c_max_ml, c.c_c_cmh2o, c.d_c_cmh2o)
+    p_mus = muscle_pressure(tau, s.period_s, s.a_mus_cmh2o)
+    r_s = small_airway_resistance(v_a, c.r_s_m_cmh2o_s_ml, c.r_s_d_cmh2o_s_ml, c.k_s,
+                                  c.rv_ml, c.tlc_ml)
+    r_c = collapsible_airway_resistance(v_c, c.k_c_cmh2o_s_ml, c.v_c_max_ml)
+    r_u = upper_airway_terms(flow, c, s)[0]
     return v_a, p_cw, p_tm, p_mus, r_s, r_c, r_u
 
 
 @njit(cache=True)
-def rhs(tau: float, y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+def rhs(tau: float, y: np.ndarray, c: Record, s: Record, out: np.ndarray) -> None:
     """Right-hand side of Eq (4); ``tau`` is the time within the breath."""
-    flow, p_el, p_ve = y[0], y[2], y[3]
-    v_a, p_cw, p_tm, p_mus, r_s, r_c, r_u = loop_terms(tau, y, p)
-    c_a = alveolar_compliance_terms(p_el, p[VC], p[K], p[ALPHA], p[GAMMA], p[CF], p[DF])[0]
+    flow, p_el, p_ve = y[FLOW], y[PEL], y[PVE]
+    v_a, p_cw, p_tm, p_mus, r_s, r_c, r_u = loop_terms(tau, y, c, s)
+    c_a = alveolar_compliance_terms(p_el, c.vc_ml, c.k_per_cmh2o, s.alpha, s.gamma,
+                                    s.c_f_cmh2o, s.d_f_cmh2o)[0]
     flow_a = (p_tm - p_el - p_ve) / r_s
-    out[0] = (p[PAO] - (r_u + r_c) * flow - p_tm - p_cw - p_mus) / p[IU]
-    out[1] = flow - flow_a
-    out[2] = flow_a / c_a
-    out[3] = (flow_a - p_ve / p[RVE]) / p[CVE]
+    out[FLOW] = (s.p_ao_cmh2o - (r_u + r_c) * flow - p_tm - p_cw - p_mus) / c.i_u_cmh2o_s2_ml
+    out[VCOL] = flow - flow_a
+    out[PEL] = flow_a / c_a
+    out[PVE] = (flow_a - p_ve / c.r_ve_cmh2o_s_ml) / c.c_ve_ml_cmh2o
 
 
 @njit(cache=True)
-def jacobian(tau: float, y: np.ndarray, p: np.ndarray, jac: np.ndarray, dfdt: np.ndarray) -> None:
+def jacobian(tau: float, y: np.ndarray, c: Record, s: Record, jac: np.ndarray,
+             dfdt: np.ndarray) -> None:
     """Analytic Jacobian d(rhs)/dy and the explicit time derivative d(rhs)/dt."""
-    flow, v_c, p_el, p_ve = y[0], y[1], y[2], y[3]
-    v_a = lung_volume(p_el, p)
-    c_a, dc_a = alveolar_compliance_terms(p_el, p[VC], p[K], p[ALPHA], p[GAMMA], p[CF], p[DF])
+    flow, v_c, p_el, p_ve = y[FLOW], y[VCOL], y[PEL], y[PVE]
+    v_a = lung_volume(p_el, c, s)
+    c_a, dc_a = alveolar_compliance_terms(p_el, c.vc_ml, c.k_per_cmh2o, s.alpha, s.gamma,
+                                          s.c_f_cmh2o, s.d_f_cmh2o)
     v = v_a + v_c
-    e_cw = chest_wall_elastance(v, p[AW], p[BW], p[DW])
-    p_tm = transmural_pressure(v_c, p[VCMAX], p[CC], p[DC])
-    e_tm = collapsible_airway_elastance(v_c, p[VCMAX], p[DC])
-    x = p[KS] / (p[TLC] - p[RV])
-    ex = p[RSD] * np.exp(x * (v_a - p[RV]))
-    r_s = ex + p[RSM]
+    e_cw = chest_wall_elastance(v, c.a_w_ml, c.b_w_ml, c.d_w_cmh2o)
+    p_tm = transmural_pressure(v_c, c.v_c_max_ml, c.c_c_cmh2o, c.d_c_cmh2o)
+    e_tm = collapsible_airway_elastance(v_c, c.v_c_max_ml, c.d_c_cmh2o)
+    x = c.k_s / (c.tlc_ml - c.rv_ml)
+    ex = c.r_s_d_cmh2o_s_ml * np.exp(x * (v_a - c.rv_ml))
+    r_s = ex + c.r_s_m_cmh2o_s_ml
     dr_s = ex * x  # dR_s/dV_A
-    r_c = collapsible_airway_resistance(v_c, p[KC], p[VCMAX])
+    r_c = collapsible_airway_resistance(v_c, c.k_c_cmh2o_s_ml, c.v_c_max_ml)
     dr_c = -2.0 * r_c / v_c
-    dru = upper_airway_terms(flow, p)[1]
+    dru = upper_airway_terms(flow, c, s)[1]
     n = p_tm - p_el - p_ve
     flow_a = n / r_s
     # partials of V_dot_A
     fa_c = e_tm / r_s
     fa_a = -1.0 / r_s - n * dr_s * c_a / (r_s * r_s)
     fa_e = -1.0 / r_s
-    iu = p[IU]
-    jac[0, 0] = -(dru + r_c) / iu
-    jac[0, 1] = -(dr_c * flow + e_tm + e_cw) / iu
-    jac[0, 2] = -(e_cw * c_a) / iu
-    jac[0, 3] = 0.0
-    jac[1, 0] = 1.0
-    jac[1, 1] = -fa_c
-    jac[1, 2] = -fa_a
-    jac[1, 3] = -fa_e
-    jac[2, 0] = 0.0
-    jac[2, 1] = fa_c / c_a
-    jac[2, 2] = fa_a / c_a - flow_a * dc_a / (c_a * c_a)
-    jac[2, 3] = fa_e / c_a
-    jac[3, 0] = 0.0
-    jac[3, 1] = fa_c / p[CVE]
-    jac[3, 2] = fa_a / p[CVE]
-    jac[3, 3] = (fa_e - 1.0 / p[RVE]) / p[CVE]
-    dfdt[0] = -muscle_pressure_rate(tau, p[PERIOD], p[AMUS]) / iu
-    dfdt[1] = 0.0
-    dfdt[2] = 0.0
-    dfdt[3] = 0.0
+    iu = c.i_u_cmh2o_s2_ml
+    c_ve = c.c_ve_ml_cmh2o
+    jac[FLOW, FLOW] = -(dru + r_c) / iu
+    jac[FLOW, VCOL] = -(dr_c * flow + e_tm + e_cw) / iu
+    jac[FLOW, PEL] = -(e_cw * c_a) / iu
+    jac[FLOW, PVE] = 0.0
+    jac[VCOL, FLOW] = 1.0
+    jac[VCOL, VCOL] = -fa_c
+    jac[VCOL, PEL] = -fa_a
+    jac[VCOL, PVE] = -fa_e
+    jac[PEL, FLOW] = 0.0
+    jac[PEL, VCOL] = fa_c / c_a
+    jac[PEL, PEL] = fa_a / c_a - flow_a * dc_a / (c_a * c_a)
+    jac[PEL, PVE] = fa_e / c_a
+    jac[PVE, FLOW] = 0.0
+    jac[PVE, VCOL] = fa_c / c_ve
+    jac[PVE, PEL] = fa_a / c_ve
+    jac[PVE, PVE] = (fa_e - 1.0 / c.r_ve_cmh2o_s_ml) / c_ve
+    dfdt[FLOW] = -muscle_pressure_rate(tau, s.period_s, s.a_mus_cmh2o) / iu
+    dfdt[VCOL] = 0.0
+    dfdt[PEL] = 0.0
+    dfdt[PVE] = 0.0
 
 
 @njit(cache=True)
-def outputs(tau: float, y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+def outputs(tau: float, y: np.ndarray, c: Record, s: Record, out: np.ndarray) -> None:
     """Every derived signal of one state (pressures cmH2O, R in cmH2O s/L)."""
-    flow, v_c, p_el, p_ve = y[0], y[1], y[2], y[3]
-    v_a, p_cw, p_tm, p_mus, r_s, r_c, r_u = loop_terms(tau, y, p)
+    flow, v_c, p_el, p_ve = y[FLOW], y[VCOL], y[PEL], y[PVE]
+    v_a, p_cw, p_tm, p_mus, r_s, r_c, r_u = loop_terms(tau, y, c, s)
     p_pl = p_cw + p_mus
-    out[O_PAO] = p[PAO]
+    out[O_PAO] = s.p_ao_cmh2o
     out[O_PPL] = p_pl
     out[O_PA] = p_pl + p_el + p_ve
     out[O_PEL] = p_el
@@ -214,7 +168,7 @@ def outputs(tau: float, y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
     out[O_VA] = v_a
     out[O_VC] = v_c
     out[O_V] = v_a + v_c
-    out[O_FREC] = recruited_fraction(p_el, p[ALPHA], p[GAMMA], p[CF], p[DF])
+    out[O_FREC] = recruited_fraction(p_el, s.alpha, s.gamma, s.c_f_cmh2o, s.d_f_cmh2o)
     out[O_RU] = r_u * units.PER_ML_TO_PER_L
     out[O_RC] = r_c * units.PER_ML_TO_PER_L
     out[O_RS] = r_s * units.PER_ML_TO_PER_L

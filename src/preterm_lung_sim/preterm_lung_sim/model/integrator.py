@@ -7,7 +7,8 @@ sides. Coefficients: RODAS4 in the KPP formulation (Sandu et al. 1997), i.e.
 stage k_i solves (I/(h g) - J) k_i = f(y + sum a_ij k_j) + sum (c_ij/h) k_j
 + h gamma_i df/dt.
 
-While stepping, the breath accumulator ``acc`` records the instants of maximum
+While stepping, the breath's extremes in the state record (``y_ei``, ``v_ei_ml``,
+``y_ee`` ..., :mod:`.state`) record the instants of maximum
 and minimum total volume V = V_A + V_c (end-inspiration and end-expiration):
 V has an extremum where the airway-opening flow V_dot (a state) crosses zero,
 and the crossing is located on the step's cubic Hermite interpolant, so EI/EE
@@ -22,21 +23,8 @@ import numpy as np
 from numba import njit
 
 from . import units
-from .equations import (
-    AW,
-    KC,
-    KS,
-    N_STATE,
-    RSD,
-    RSM,
-    RV,
-    TLC,
-    VCMAX,
-    jacobian,
-    lung_volume,
-    rhs,
-    upper_airway_terms,
-)
+from .equations import jacobian, lung_volume, rhs, upper_airway_terms
+from .state import FLOW, N_STATE, PEL, VCOL, Record
 
 # ---- RODAS4 coefficients (KPP Rosenbrock, method RODAS-4) ----
 _S = 6
@@ -64,52 +52,19 @@ _E = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 _ELO = 4.0
 _GAMMA1 = 0.25
 
-# ---- breath accumulator layout ----
-ACC_Y_MAX = 0  # 4 slots: state at maximum volume (EI)
-ACC_TAU_MAX = 4
-ACC_V_MAX = 5
-ACC_Y_MIN = 6  # 4 slots: state at minimum volume (EE)
-ACC_TAU_MIN = 10
-ACC_V_MIN = 11
-ACC_R_MIN = 12  # R_rs = R_u + R_c + R_s, cmH2O s/L
-ACC_R_MAX = 13
-ACC_COUNT = 14
-N_ACC = 15
-
-# ---- integrator statistics / step memory ----
-ST_H, ST_ACCEPTED, ST_REJECTED, ST_RHS = 0, 1, 2, 3
-N_STATS = 4
-
 # ---- status codes ----
 OK, STEP_TOO_SMALL, DOMAIN_ERROR = 0, 1, 2
 
 
-def new_accumulator() -> np.ndarray:
-    """Empty breath accumulator (extremes not yet seen)."""
-    acc = np.zeros(N_ACC)
-    reset_accumulator(acc)
-    return acc
-
-
 @njit(cache=True)
-def reset_accumulator(acc: np.ndarray) -> None:
-    """Forget the extremes of the previous breath."""
-    acc[ACC_V_MAX] = -1e300
-    acc[ACC_V_MIN] = 1e300
-    acc[ACC_R_MIN] = 1e300
-    acc[ACC_R_MAX] = -1e300
-    acc[ACC_COUNT] = 0.0
-
-
-@njit(cache=True)
-def in_domain(y: np.ndarray, p: np.ndarray) -> bool:
+def in_domain(y: np.ndarray, c: Record, s: Record) -> bool:
     """State inside the constitutive relations' domain (0 < V_c < V_c,max, V > RV)."""
     for i in range(N_STATE):
         if not math.isfinite(y[i]):
             return False
-    if y[1] <= 0.0 or y[1] >= p[VCMAX]:
+    if y[VCOL] <= 0.0 or y[VCOL] >= c.v_c_max_ml:
         return False
-    return lung_volume(y[2], p) + y[1] > p[AW]
+    return lung_volume(y[PEL], c, s) + y[VCOL] > c.a_w_ml
 
 
 @njit(cache=True)
@@ -177,7 +132,7 @@ def _flow_root(y0: np.ndarray, f0: np.ndarray, y1: np.ndarray, f1: np.ndarray,
                h: float) -> float:
     """theta in [0, 1] where the Hermite interpolant of V_dot crosses zero."""
     lo, hi = 0.0, 1.0
-    qlo, qhi = y0[0], y1[0]
+    qlo, qhi = y0[FLOW], y1[FLOW]
     th = 0.5
     for _ in range(40):
         th = lo + (hi - lo) * qlo / (qlo - qhi) if qlo != qhi else 0.5 * (lo + hi)
@@ -185,8 +140,8 @@ def _flow_root(y0: np.ndarray, f0: np.ndarray, y1: np.ndarray, f1: np.ndarray,
             th = 0.5 * (lo + hi)
         t2 = th * th
         t3 = t2 * th
-        q = ((2.0 * t3 - 3.0 * t2 + 1.0) * y0[0] + (t3 - 2.0 * t2 + th) * h * f0[0]
-             + (-2.0 * t3 + 3.0 * t2) * y1[0] + (t3 - t2) * h * f1[0])
+        q = ((2.0 * t3 - 3.0 * t2 + 1.0) * y0[FLOW] + (t3 - 2.0 * t2 + th) * h * f0[FLOW]
+             + (-2.0 * t3 + 3.0 * t2) * y1[FLOW] + (t3 - t2) * h * f1[FLOW])
         if (q > 0.0) == (qlo > 0.0):
             lo, qlo = th, q
         else:
@@ -197,65 +152,67 @@ def _flow_root(y0: np.ndarray, f0: np.ndarray, y1: np.ndarray, f1: np.ndarray,
 
 
 @njit(cache=True)
-def _offer_extreme(y: np.ndarray, tau: float, p: np.ndarray, acc: np.ndarray) -> None:
-    v = lung_volume(y[2], p) + y[1]
-    if v > acc[ACC_V_MAX]:
-        acc[ACC_V_MAX] = v
-        acc[ACC_TAU_MAX] = tau
+def _offer_extreme(y: np.ndarray, tau: float, c: Record, s: Record) -> None:
+    v = lung_volume(y[PEL], c, s) + y[VCOL]
+    if v > s.v_ei_ml:
+        s.v_ei_ml = v
+        s.tau_ei_s = tau
         for i in range(N_STATE):
-            acc[ACC_Y_MAX + i] = y[i]
-    if v < acc[ACC_V_MIN]:
-        acc[ACC_V_MIN] = v
-        acc[ACC_TAU_MIN] = tau
+            s.y_ei[i] = y[i]
+    if v < s.v_ee_ml:
+        s.v_ee_ml = v
+        s.tau_ee_s = tau
         for i in range(N_STATE):
-            acc[ACC_Y_MIN + i] = y[i]
+            s.y_ee[i] = y[i]
 
 
 @njit(cache=True)
-def total_resistance(y: np.ndarray, p: np.ndarray) -> float:
+def total_resistance(y: np.ndarray, c: Record, s: Record) -> float:
     """R_rs = R_u + R_c + R_s (cmH2O s/L), Table 4."""
-    v_a = lung_volume(y[2], p)
-    r_s = p[RSD] * math.exp(p[KS] * (v_a - p[RV]) / (p[TLC] - p[RV])) + p[RSM]
-    ratio = p[VCMAX] / y[1]
-    r_c = p[KC] * ratio * ratio
-    r_u = upper_airway_terms(y[0], p)[0]
+    v_a = lung_volume(y[PEL], c, s)
+    r_s = (c.r_s_d_cmh2o_s_ml * math.exp(c.k_s * (v_a - c.rv_ml) / (c.tlc_ml - c.rv_ml))
+           + c.r_s_m_cmh2o_s_ml)
+    ratio = c.v_c_max_ml / y[VCOL]
+    r_c = c.k_c_cmh2o_s_ml * ratio * ratio
+    r_u = upper_airway_terms(y[FLOW], c, s)[0]
     return (r_u + r_c + r_s) * units.PER_ML_TO_PER_L
 
 
 @njit(cache=True)
-def accumulate(tau0: float, y0: np.ndarray, f0: np.ndarray, tau1: float,
-               y1: np.ndarray, f1: np.ndarray, p: np.ndarray, acc: np.ndarray,
-               work: np.ndarray) -> None:
-    """Update the breath accumulator with the accepted step [tau0, tau1]."""
-    if acc[ACC_COUNT] == 0.0:
-        _offer_extreme(y0, tau0, p, acc)
-        r0 = total_resistance(y0, p)
-        acc[ACC_R_MIN] = min(acc[ACC_R_MIN], r0)
-        acc[ACC_R_MAX] = max(acc[ACC_R_MAX], r0)
-    acc[ACC_COUNT] += 1.0
-    h = tau1 - tau0
-    if (y0[0] > 0.0) != (y1[0] > 0.0):
-        th = _flow_root(y0, f0, y1, f1, h)
-        _hermite(y0, f0, y1, f1, h, th, work)
-        work[0] = 0.0
-        _offer_extreme(work, tau0 + th * h, p, acc)
-        r = total_resistance(work, p)
-        acc[ACC_R_MIN] = min(acc[ACC_R_MIN], r)
-        acc[ACC_R_MAX] = max(acc[ACC_R_MAX], r)
-    _offer_extreme(y1, tau1, p, acc)
-    r1 = total_resistance(y1, p)
-    acc[ACC_R_MIN] = min(acc[ACC_R_MIN], r1)
-    acc[ACC_R_MAX] = max(acc[ACC_R_MAX], r1)
+def _offer_resistance(r_rs: float, s: Record) -> None:
+    s.r_rs_min_cmh2o_s_l = min(s.r_rs_min_cmh2o_s_l, r_rs)
+    s.r_rs_max_cmh2o_s_l = max(s.r_rs_max_cmh2o_s_l, r_rs)
 
 
 @njit(cache=True)
-def integrate(tau0: float, tau1: float, y: np.ndarray, p: np.ndarray,
-              rtol: float, atol: float, hmax: float, stats: np.ndarray,
-              acc: np.ndarray) -> int:
+def accumulate(tau0: float, y0: np.ndarray, f0: np.ndarray, tau1: float,
+               y1: np.ndarray, f1: np.ndarray, c: Record, s: Record,
+               work: np.ndarray) -> None:
+    """Update the breath's extremes with the accepted step [tau0, tau1]."""
+    if s.breath_steps == 0:
+        _offer_extreme(y0, tau0, c, s)
+        _offer_resistance(total_resistance(y0, c, s), s)
+    s.breath_steps += 1
+    h = tau1 - tau0
+    if (y0[FLOW] > 0.0) != (y1[FLOW] > 0.0):
+        th = _flow_root(y0, f0, y1, f1, h)
+        _hermite(y0, f0, y1, f1, h, th, work)
+        work[FLOW] = 0.0
+        _offer_extreme(work, tau0 + th * h, c, s)
+        _offer_resistance(total_resistance(work, c, s), s)
+    _offer_extreme(y1, tau1, c, s)
+    _offer_resistance(total_resistance(y1, c, s), s)
+
+
+@njit(cache=True)
+def integrate(tau0: float, tau1: float, y: np.ndarray, c: Record, s: Record) -> int:
     """Advance ``y`` in place from breath time tau0 to tau1 (adaptive Rodas4).
 
-    ``stats[ST_H]`` carries the step size between calls. Returns a status code.
+    Tolerances and the largest step come from the constants ``c`` (``rtol``,
+    ``atol``, ``max_step_s``); ``s.h_s`` carries the step size between calls,
+    the accepted steps update the breath's extremes in ``s``. Returns a status code.
     """
+    rtol, atol, hmax = c.rtol, c.atol, c.max_step_s
     n = N_STATE
     jac = np.empty((n, n))
     a = np.empty((n, n))
@@ -269,11 +226,11 @@ def integrate(tau0: float, tau1: float, y: np.ndarray, p: np.ndarray,
     k = np.empty((_S, n))
     work = np.empty(n)
     tau = tau0
-    h = stats[ST_H]
+    h = s.h_s
     if not (h > 0.0):
         h = 1e-4
-    rhs(tau, y, p, f0)
-    stats[ST_RHS] += 1.0
+    rhs(tau, y, c, s, f0)
+    s.rhs_evaluations += 1
     rejected_last = False
     while tau < tau1:
         if h > hmax:
@@ -284,7 +241,7 @@ def integrate(tau0: float, tau1: float, y: np.ndarray, p: np.ndarray,
             last = True
         else:
             h_try = h
-        jacobian(tau, y, p, jac, dfdt)
+        jacobian(tau, y, c, s, jac, dfdt)
         while True:
             ghinv = 1.0 / (h_try * _GAMMA1)
             for i in range(n):
@@ -298,52 +255,52 @@ def integrate(tau0: float, tau1: float, y: np.ndarray, p: np.ndarray,
                     return STEP_TOO_SMALL
                 continue
             ok = True
-            for s in range(_S):
-                off = s * (s - 1) // 2
-                if s == 0:
+            for stage in range(_S):
+                off = stage * (stage - 1) // 2
+                if stage == 0:
                     for i in range(n):
                         fst[i] = f0[i]
                 else:
                     for i in range(n):
                         ystage[i] = y[i]
-                    for j in range(s):
+                    for j in range(stage):
                         for i in range(n):
                             ystage[i] += _A[off + j] * k[j, i]
-                    if not in_domain(ystage, p):
+                    if not in_domain(ystage, c, s):
                         ok = False
                         break
-                    rhs(tau + _ALPHA[s] * h_try, ystage, p, fst)
-                    stats[ST_RHS] += 1.0
+                    rhs(tau + _ALPHA[stage] * h_try, ystage, c, s, fst)
+                    s.rhs_evaluations += 1
                 for i in range(n):
-                    k[s, i] = fst[i]
-                for j in range(s):
-                    c = _C[off + j] / h_try
+                    k[stage, i] = fst[i]
+                for j in range(stage):
+                    coef = _C[off + j] / h_try
                     for i in range(n):
-                        k[s, i] += c * k[j, i]
-                if _GAMMA[s] != 0.0:
-                    hg = h_try * _GAMMA[s]
+                        k[stage, i] += coef * k[j, i]
+                if _GAMMA[stage] != 0.0:
+                    hg = h_try * _GAMMA[stage]
                     for i in range(n):
-                        k[s, i] += hg * dfdt[i]
+                        k[stage, i] += hg * dfdt[i]
                 for i in range(n):
-                    work[i] = k[s, i]
+                    work[i] = k[stage, i]
                 lu_solve_inplace(a, piv, work)
                 for i in range(n):
-                    k[s, i] = work[i]
+                    k[stage, i] = work[i]
             err = 0.0
             if ok:
                 for i in range(n):
                     ynew[i] = y[i]
                     yerr = 0.0
-                    for s in range(_S):
-                        ynew[i] += _M[s] * k[s, i]
-                        yerr += _E[s] * k[s, i]
-                    sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
-                    err += (yerr / sc) ** 2
+                    for stage in range(_S):
+                        ynew[i] += _M[stage] * k[stage, i]
+                        yerr += _E[stage] * k[stage, i]
+                    scale = atol + rtol * max(abs(y[i]), abs(ynew[i]))
+                    err += (yerr / scale) ** 2
                 err = math.sqrt(err / n)
-                ok = in_domain(ynew, p) and math.isfinite(err)
+                ok = in_domain(ynew, c, s) and math.isfinite(err)
             if ok and err <= 1.0:
                 break
-            stats[ST_REJECTED] += 1.0
+            s.steps_rejected += 1
             last = False
             if ok:
                 h_try *= min(1.0, max(0.2, 0.9 / err ** (1.0 / _ELO)))
@@ -354,19 +311,19 @@ def integrate(tau0: float, tau1: float, y: np.ndarray, p: np.ndarray,
                 return DOMAIN_ERROR if not ok else STEP_TOO_SMALL
         # accepted
         tau_new = tau1 if last else tau + h_try
-        rhs(tau_new, ynew, p, f1)
-        stats[ST_RHS] += 1.0
-        accumulate(tau, y, f0, tau_new, ynew, f1, p, acc, work)
+        rhs(tau_new, ynew, c, s, f1)
+        s.rhs_evaluations += 1
+        accumulate(tau, y, f0, tau_new, ynew, f1, c, s, work)
         for i in range(n):
             y[i] = ynew[i]
             f0[i] = f1[i]
         tau = tau_new
-        stats[ST_ACCEPTED] += 1.0
+        s.steps_accepted += 1
         fac = 0.9 / max(err, 1e-10) ** (1.0 / _ELO)
         fac = min(6.0, max(0.2, fac))
         if rejected_last:
             fac = min(fac, 1.0)
         rejected_last = False
         h = max(h_try * fac, h) if last else h_try * fac
-    stats[ST_H] = h
+    s.h_s = h
     return OK

@@ -18,6 +18,7 @@ import numpy as np
 from . import breath_loop as bl
 from . import equations as eq
 from . import integrator as ig
+from . import state as st
 from . import units
 from .params import (
     NODE_PARAMETER_NAMES,
@@ -27,8 +28,6 @@ from .params import (
     flatten,
     params_from_mapping,
 )
-from .static_curves import resting_point
-from .volume_loss import DRIVES, GAMMA_UPDATES, OPEN_FRACTIONS, RULES
 
 #: Column names of a sample row: time, breath index, then the outputs.
 SAMPLE_COLUMNS = ("t_s", "breath_index", *eq.OUTPUT_NAMES)
@@ -115,44 +114,8 @@ class Chunk:
     breaths: np.ndarray  # (m, bl.N_MET)
 
 
-def scenario_vector(p: PatientParams) -> np.ndarray:
-    """Breath-loop constants from the parameters."""
-    sc = np.zeros(bl.N_SC)
-    b, iv, vl, so = p.breathing, p.interventions, p.volume_loss, p.solver
-    sc[bl.SC_RATE_VARIABLE] = 1.0 if b.rate_mode == "variable" else 0.0
-    sc[bl.SC_VE_TARGET] = b.target_minute_ventilation_ml_min
-    sc[bl.SC_WINDOW] = b.rate_window_breaths
-    sc[bl.SC_APNEA] = 1.0 if b.apnea else 0.0
-    sc[bl.SC_APNEA_START] = b.apnea_start_s
-    sc[bl.SC_APNEA_DUR] = b.apnea_duration_s
-    sc[bl.SC_CPAP_TRIGGER] = iv.cpap_trigger_f_rec
-    sc[bl.SC_CPAP_P] = iv.cpap_pressure_cmh2o
-    sc[bl.SC_LOSS_ON] = 1.0 if vl.enabled else 0.0
-    sc[bl.SC_LOSS_RULE] = RULES[vl.rule]
-    sc[bl.SC_LOSS_DRIVE] = DRIVES[vl.drive]
-    sc[bl.SC_BROWN_RATIO] = vl.brown_volume_ratio
-    sc[bl.SC_GAIN] = vl.gain
-    sc[bl.SC_PERMANENT] = vl.permanent_closure_fraction
-    sc[bl.SC_CLOSURE_BASIS] = GAMMA_UPDATES[vl.gamma_update]
-    sc[bl.SC_OPEN_NORM] = OPEN_FRACTIONS[vl.open_fraction]
-    sc[bl.SC_DF_RATE] = vl.d_f_rate
-    sc[bl.SC_GAMMA0] = p.lung.gamma
-    sc[bl.SC_ALPHA_FROM_BETA] = 1.0 if p.lung.alpha_from_beta else 0.0
-    sc[bl.SC_FAIL_LOSS] = vl.failure_volume_loss
-    sc[bl.SC_AMUS] = b.a_mus_cmh2o
-    sc[bl.SC_PERIOD0] = 60.0 / b.rate_br_min
-    sc[bl.SC_RTOL] = so.rtol
-    sc[bl.SC_ATOL] = so.atol
-    sc[bl.SC_HMAX] = so.max_step_s
-    sc[bl.SC_PERIOD_MIN] = 0.2
-    sc[bl.SC_PERIOD_MAX] = 10.0
-    return sc
-
-
-def initial_state(p: PatientParams) -> np.ndarray:
-    """Table 6: V_dot(0), V_c(0), P_el(0) = P_el at FRC, P_ve(0)."""
-    p_el0 = resting_point(p).p_el_cmh2o if p.initial.p_el_from_frc else p.initial.p_el_cmh2o
-    return np.array([p.initial.flow_ml_s, p.initial.v_c_ml, p_el0, p.initial.p_ve_cmh2o])
+#: Table 6 initial state y(0) (re-exported: the one definition is :func:`.state.initial_y`).
+initial_state = st.initial_y
 
 
 class Patient:
@@ -165,52 +128,56 @@ class Patient:
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Back to the initial conditions and nominal parameters, t = 0."""
-        self.y = initial_state(self.params)
-        self.p = eq.pack(self.params)
-        self.sc = scenario_vector(self.params)
-        self.ls = np.zeros(bl.N_LS)
-        self.ls[bl.LS_PREV_FREC] = -1.0  # no previous breath
-        self.acc = ig.new_accumulator()
+        self.constants = st.constants(self.params)
+        self.state = st.initial(self.params, self.constants)
         self.vt_buf = np.zeros(self.params.breathing.rate_window_breaths)
-        self.stats = np.zeros(ig.N_STATS)
+
+    @property
+    def y(self) -> np.ndarray:
+        """The ODE state [V_dot, V_c, P_el, P_ve] (a view into :attr:`state`)."""
+        return self.state[0]["y"]  # type: ignore[no-any-return]
+
+    def _get(self, name: str) -> Any:
+        return self.state[0][name]
 
     @property
     def t_s(self) -> float:
         """Simulated time (s)."""
-        return float(self.ls[bl.LS_T0] + self.ls[bl.LS_TAU])
+        return float(self._get("t0_s") + self._get("tau_s"))
 
     @property
     def breath_index(self) -> int:
-        return int(self.ls[bl.LS_BREATH])
+        return int(self._get("breath"))
 
     @property
     def failed(self) -> bool:
-        return bool(self.ls[bl.LS_FAILED])
+        return bool(self._get("failed"))
 
     @property
     def failure_time_s(self) -> float | None:
-        return float(self.ls[bl.LS_FAIL_TIME]) if self.failed else None
+        return float(self._get("failure_time_s")) if self.failed else None
 
     @property
     def cpap_triggered(self) -> bool:
-        return bool(self.ls[bl.LS_CPAP_ON])
+        return bool(self._get("cpap_on"))
 
     @property
     def p_ao_cmh2o(self) -> float:
-        return float(self.p[eq.PAO])
+        return float(self._get("p_ao_cmh2o"))
 
     @property
     def larynx_resistance_cmh2o_s_l(self) -> float:
-        return float(self.p[eq.RUM_E] * 1000.0)
+        return float(self._get("r_u_m_e_cmh2o_s_ml") * units.PER_ML_TO_PER_L)
 
     # --------------------------------------------------------------- commands
     def set_airway_opening_pressure(self, p_ao_cmh2o: float) -> None:
         """CPAP: airway-opening pressure P_ao (cmH2O), from the next instant on."""
-        self.p[eq.PAO] = check_command("cpap_pressure", p_ao_cmh2o)
+        self.state[0]["p_ao_cmh2o"] = check_command("cpap_pressure", p_ao_cmh2o)
 
     def set_larynx_resistance(self, r_u_m_cmh2o_s_l: float) -> None:
         """Expiratory laminar upper-airway resistance R_u,m (cmH2O s/L); 200 = braking."""
-        eq.set_larynx(self.p, check_command("larynx_resistance", r_u_m_cmh2o_s_l))
+        st.set_larynx(self.constants[0], self.state[0],
+                      check_command("larynx_resistance", r_u_m_cmh2o_s_l))
 
     # ------------------------------------------------------ mid-run changes
     def update_parameters(self, overrides: Mapping[str, Any]) -> None:
@@ -242,26 +209,25 @@ class Patient:
             check_value(name, value)  # unknown names and bad values first
             check_mid_run(name)
         new = params_from_mapping(flat, self.params)
-        p_new = eq.pack(new)
-        old = self.p
-        for slot in (eq.PAO, eq.CF, eq.DF, eq.GAMMA, eq.ALPHA, eq.BETA, eq.AMUS, eq.PERIOD):
-            p_new[slot] = old[slot]
-        if "upper_airway.expiratory_r_u_m_cmh2o_s_l" not in flat:
-            if p_new[eq.RUM_I] == old[eq.RUM_I] and p_new[eq.KU_I] == old[eq.KU_I]:
-                p_new[eq.RUM_E], p_new[eq.KU_E] = old[eq.RUM_E], old[eq.KU_E]
-            else:  # keep the larynx command (expiratory R_u,m); K_u scales with it
-                eq.set_larynx(p_new, old[eq.RUM_E] * units.PER_ML_TO_PER_L)
-        if not ig.in_domain(self.y, p_new):
+        c_new = st.constants(new)
+        state = self.state.copy()  # the per-breath state is kept whole
+        s, c, c_old = state[0], c_new[0], self.constants[0]
+        if "upper_airway.expiratory_r_u_m_cmh2o_s_l" in flat:
+            st.set_larynx(c, s, new.upper_airway.expiratory_r_u_m_cmh2o_s_l)
+        elif (c["r_u_m_cmh2o_s_ml"], c["k_u_cmh2o_s2_ml2"]) != (
+                c_old["r_u_m_cmh2o_s_ml"], c_old["k_u_cmh2o_s2_ml2"]):
+            # keep the larynx command (expiratory R_u,m); K_u scales with it
+            st.set_larynx(c, s, s["r_u_m_e_cmh2o_s_ml"] * units.PER_ML_TO_PER_L)
+        if not ig.in_domain(s["y"], c, s):
             raise ParameterError(f"parameters {', '.join(sorted(flat))}: the current state "
                                  "lies outside the new model's domain (e.g. V_c >= V_c,max)")
-        sc_new = scenario_vector(new)
-        at_boundary = self.ls[bl.LS_TAU] == 0.0 and self.ls[bl.LS_IN_APNEA] == 0.0
+        at_boundary = s["tau_s"] == 0.0 and not s["in_apnea"]
         if at_boundary:  # the breath about to start takes the new pattern
-            p_new[eq.AMUS] = sc_new[bl.SC_AMUS]
-            if sc_new[bl.SC_RATE_VARIABLE] == 0.0 or self.ls[bl.LS_VT_COUNT] == 0.0:
-                p_new[eq.PERIOD] = sc_new[bl.SC_PERIOD0]
-        self.p[:] = p_new
-        self.sc[:] = sc_new
+            s["a_mus_cmh2o"] = c["a_mus_cmh2o"]
+            if not c["rate_variable"] or s["vt_count"] == 0:
+                s["period_s"] = c["period_s"]
+        self.constants[:] = c_new
+        self.state[:] = state
         self.params = new
 
     def start_apnea(self, duration_s: float) -> None:
@@ -278,13 +244,14 @@ class Patient:
         begun, that apnea takes the new length).
         """
         duration = check_apnea_duration(duration_s)
-        if self.ls[bl.LS_TAU] == 0.0:
-            self.ls[bl.LS_IN_APNEA] = 1.0
-            self.p[eq.AMUS] = 0.0
-            self.p[eq.PERIOD] = duration
-            self.ls[bl.LS_APNEA_REQUEST] = 0.0
+        s = self.state[0]
+        if s["tau_s"] == 0.0:
+            s["in_apnea"] = True
+            s["a_mus_cmh2o"] = 0.0
+            s["period_s"] = duration
+            s["apnea_request_s"] = 0.0
         else:
-            self.ls[bl.LS_APNEA_REQUEST] = duration
+            s["apnea_request_s"] = duration
 
     # ------------------------------------------------------------ integration
     def advance(self, duration_s: float, sample_period_s: float = 0.0,
@@ -297,14 +264,13 @@ class Patient:
         """
         t_target = self.t_s + duration_s
         n_samples = int(math.ceil(duration_s / sample_period_s)) + 2 if sample_period_s > 0 else 0
-        n_breaths = int(math.ceil(duration_s / self.sc[bl.SC_PERIOD_MIN])) + 2
+        n_breaths = int(math.ceil(duration_s / bl.PERIOD_MIN_S)) + 2
         if max_breaths is not None:
             n_breaths = min(n_breaths, max(1, int(max_breaths)))
         samples = np.empty((n_samples, len(SAMPLE_COLUMNS)))
         metrics = np.empty((n_breaths, bl.N_MET))
-        n_s, n_b = bl.advance(t_target, self.y, self.p, self.sc, self.ls, self.acc,
-                              self.vt_buf, self.stats, sample_period_s, samples, metrics,
-                              stop_on_failure)
+        n_s, n_b = bl.advance(t_target, self.constants, self.state, self.vt_buf,
+                              sample_period_s, samples, metrics, stop_on_failure)
         self._check_status()
         return Chunk(samples=samples[:n_s], breaths=metrics[:n_b])
 
@@ -313,8 +279,8 @@ class Patient:
         """Integrate up to ``max_breaths`` whole breaths (no samples); return metrics."""
         metrics = np.empty((max_breaths, bl.N_MET))
         samples = np.empty((0, len(SAMPLE_COLUMNS)))
-        _, n_b = bl.advance(max_time_s, self.y, self.p, self.sc, self.ls, self.acc,
-                            self.vt_buf, self.stats, 0.0, samples, metrics, stop_on_failure)
+        _, n_b = bl.advance(max_time_s, self.constants, self.state, self.vt_buf, 0.0,
+                            samples, metrics, stop_on_failure)
         self._check_status()
         return metrics[:n_b]
 
@@ -333,9 +299,9 @@ class Patient:
         return np.concatenate(parts) if parts else np.empty((0, bl.N_MET))
 
     def _check_status(self) -> None:
-        status = int(self.ls[bl.LS_STATUS])
+        status = int(self._get("status"))
         if status != ig.OK:
-            self.ls[bl.LS_STATUS] = 0.0
+            self.state[0]["status"] = ig.OK
             what = ("step size underflow" if status == ig.STEP_TOO_SMALL
                     else "state left the model's domain")
             raise SolverError(f"integrator stopped at t = {self.t_s:.3f} s: {what}")

@@ -20,6 +20,7 @@ import numpy as np
 from scipy.optimize import fsolve
 
 from . import equations as eq
+from . import state as st
 from .constitutive import chest_wall_pressure, transmural_pressure
 from .params import ParameterError, PatientParams
 
@@ -48,37 +49,47 @@ class StabilityResult:
     note: str = ""
 
 
+def _records(params: PatientParams) -> tuple[st.Record, st.Record]:
+    """(constants, nominal state) with P_ao = 0 and no Eq (13) muscle pressure."""
+    constants = st.constants(params)
+    s = st.initial(params, constants)[0]
+    s["p_ao_cmh2o"] = 0.0
+    s["a_mus_cmh2o"] = 0.0  # constant P_mus enters through the equilibrium only
+    return constants[0], s
+
+
 def equilibrium(params: PatientParams, p_mus_c: float | None = None) -> np.ndarray:
     """State [0, V_c, P_el, 0] at equilibrium under constant P_mus."""
-    v = eq.pack(params)
-    v[eq.PAO] = 0.0
+    c, s = _records(params)
     pm = -params.breathing.a_mus_cmh2o if p_mus_c is None else p_mus_c
+    v_c_max = c["v_c_max_ml"]
+    wall = (c["a_w_ml"], c["b_w_ml"], c["c_w_cmh2o"], c["d_w_cmh2o"])
+    airway = (v_c_max, c["c_c_cmh2o"], c["d_c_cmh2o"])
 
     def residual(x: np.ndarray) -> list[float]:
         p_el, log_vc_frac = x
-        v_c = v[eq.VCMAX] / (1.0 + np.exp(-log_vc_frac))
-        p_cw = chest_wall_pressure(eq.lung_volume(p_el, v) + v_c, v[eq.AW], v[eq.BW], v[eq.CW],
-                                   v[eq.DW])
-        p_tm = transmural_pressure(v_c, v[eq.VCMAX], v[eq.CC], v[eq.DC])
+        v_c = v_c_max / (1.0 + np.exp(-log_vc_frac))
+        p_cw = chest_wall_pressure(eq.lung_volume(p_el, c, s) + v_c, *wall)
+        p_tm = transmural_pressure(v_c, *airway)
         return [p_cw + pm + p_tm, p_cw + pm + p_el]
 
     x, info, ier, msg = fsolve(residual, [2.0, 0.0], full_output=True)
     if ier != 1:
         raise ParameterError(f"no equilibrium found: {msg}")
-    v_c = v[eq.VCMAX] / (1.0 + np.exp(-x[1]))
-    return np.array([0.0, v_c, x[0], 0.0])
+    y = np.zeros(st.N_STATE)
+    y[st.VCOL] = v_c_max / (1.0 + np.exp(-x[1]))
+    y[st.PEL] = x[0]
+    return y
 
 
 def eigenvalues(params: PatientParams,
                 p_mus_c: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(equilibrium state, eigenvalues of the Jacobian there)."""
     y = equilibrium(params, p_mus_c)
-    v = eq.pack(params)
-    v[eq.PAO] = 0.0
-    v[eq.AMUS] = 0.0  # constant P_mus enters through the equilibrium only
-    jac = np.empty((4, 4))
-    dfdt = np.empty(4)
-    eq.jacobian(0.0, y, v, jac, dfdt)
+    c, s = _records(params)
+    jac = np.empty((st.N_STATE, st.N_STATE))
+    dfdt = np.empty(st.N_STATE)
+    eq.jacobian(0.0, y, c, s, jac, dfdt)
     return y, np.linalg.eigvals(jac)
 
 
@@ -105,5 +116,5 @@ def _one(params: PatientParams, label: str, factor: float) -> StabilityResult:
     except (ParameterError, ValueError, ZeroDivisionError) as exc:
         return StabilityResult(label, factor, None, None, [], None, f"no equilibrium: {exc}")
     stable = bool(np.all(ev.real < 0.0))
-    return StabilityResult(label, factor, float(y[2]), float(y[1]), [complex(e) for e in ev],
-                           stable)
+    return StabilityResult(label, factor, float(y[st.PEL]), float(y[st.VCOL]),
+                           [complex(e) for e in ev], stable)
