@@ -174,3 +174,59 @@ def test_plain_rclpy_device_controller_equals_its_class(ros_env: dict[str, str],
     assert over_dds["commands_applied"] == len(local.commands)
     if local.cpap_commands:
         assert over_dds["cpap_onset_s"] == pytest.approx(local.cpap_commands[0][0], abs=1e-6)
+
+
+POPULATION = """\
+/**:
+  ros__parameters:
+    cohort: {patients: 2, seed: 5, sampler: sobol, max_hours: 0.3}
+    arms:
+      infant: {scenario: s3, variant: constant}
+    distributions:
+      chest_wall.d_w_cmh2o: {type: uniform, low: 0.4, high: 0.6}
+      breathing.a_mus_cmh2o: {type: uniform, low: 1.6, high: 2.1}
+"""
+
+
+def test_ros_arm_of_a_population_trial_equals_the_class(ros_env: dict[str, str],
+                                                        tmp_path: Path) -> None:
+    """--cohort with --controller: one bed per infant on the Dask worker; the policy_node arm
+    and the same class as an in-process reference give the same TTF per infant."""
+    import pandas as pd
+
+    cohort = tmp_path / "pop2.yaml"
+    cohort.write_text(POPULATION)
+    out = tmp_path / "pop"
+    cmd = [str(CLI), "trial", "--cohort", str(cohort), "--controller",
+           f"{POLICY_NODE} --ros-args -p policy:=threshold -p policy_params:=trigger_frec=0.95",
+           "--label", "thr_ros", "--references", "none", "--out", str(out), "--workers", "1",
+           "--base-domain-id", "219", "--domain-span", "1", "--no-progress"]
+    with ProcessGroup(env=ros_env) as pg:
+        proc = pg.start(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _, stderr = proc.communicate(timeout=400)
+    assert proc.returncode == 0, stderr
+    rows = pd.read_parquet(out / "results.parquet")
+    ros = rows[rows["arm"] == "thr_ros"].set_index("sample_index")
+    assert (ros["status"] == "ok").all(), ros["message"].tolist()
+    assert (out / "beds" / "thr_ros" / "0" / "bag").is_dir()
+
+    from preterm_lung_sim.cohort.spec import load_cohort
+    from preterm_lung_sim.control import load_controller
+    from preterm_lung_sim.trial.population import (
+        ArmSpec,
+        make_population,
+        plan,
+        run_population_batch,
+    )
+
+    spec = make_population(load_cohort(cohort), [ArmSpec(
+        "thr", "threshold", (("trigger_frec", 0.95),))])
+    assert load_controller("threshold", "trigger_frec=0.95")
+    local = pd.DataFrame(run_population_batch(next(plan(spec, set(), 2)))).set_index(
+        "sample_index")
+    assert ros["cpap_start_s"].notna().any()  # the rule fired
+    for s in local.index:
+        assert ros.loc[s, "failed"] == local.loc[s, "failed"], s
+        assert ros.loc[s, "observed_s"] == pytest.approx(local.loc[s, "observed_s"], abs=1e-6)
+        assert ros.loc[s, "cpap_start_s"] == pytest.approx(local.loc[s, "cpap_start_s"],
+                                                           abs=1e-6, nan_ok=True)

@@ -268,9 +268,24 @@ def population_from_args(args: argparse.Namespace) -> Any:
     if args.cohort is None:
         raise CliError("--policy runs a population trial: give --cohort FILE (suite trials "
                        "run controller nodes: --controller or --ros-run)")
-    if args.policy is None:
-        raise CliError("--cohort with --controller/--ros-run: ROS arms in population trials "
-                       "are not implemented yet; use --policy module:Class")
+    if args.policy is None and args.jobs:
+        raise CliError("--jobs: a population trial runs one bed per Dask worker (--workers)")
+    from preterm_lung_sim.trial.bed import ControllerSpec, TrialError, package_executable
+    from preterm_lung_sim.trial.population import BedSettings
+
+    command: tuple[str, ...] = ()
+    if args.policy is None:  # a ROS arm: one bed per infant on the Dask workers
+        _check(args)
+        try:
+            if args.ros_run:
+                command = (str(package_executable(*args.ros_run)),)
+                default_label = args.ros_run[1]
+            else:
+                command = ControllerSpec.from_command("x", args.controller).argv
+                default_label = Path(command[-1] if Path(command[0]).name.startswith("python")
+                                     else command[0]).stem
+        except TrialError as exc:
+            raise CliError(str(exc)) from None
     if args.max_horizon_h is not None and not 0.0 < args.max_horizon_h <= 1000.0:
         raise CliError(f"--max-horizon-h = {args.max_horizon_h!r} is outside the allowed "
                        "range (0, 1000]")
@@ -281,18 +296,27 @@ def population_from_args(args: argparse.Namespace) -> Any:
     if unknown:
         raise CliError(f"--references: unknown reference '{unknown[0]}' (allowed: "
                        f"{', '.join(POLICIES)})")
-    label = args.label or (args.policy if args.policy in POLICIES
-                           else args.policy.rpartition(":")[2] or "policy")
+    if command:
+        label = args.label or re.sub(r"[^A-Za-z0-9_.-]", "_", default_label)[:64] or "controller"
+    else:
+        label = args.label or (args.policy if args.policy in POLICIES
+                               else args.policy.rpartition(":")[2] or "policy")
     if label in refs and not args.label and args.policy_params:
         label = f"{label}_test"  # a reference with other parameters is its own arm
     try:
         cohort = load_cohort(args.cohort)
         params = tuple(sorted(parse_params(args.policy_params).items()))
-        arms = [ArmSpec(label, args.policy, params, args.observation)]
+        if command:
+            arms = [ArmSpec(label, "", (), args.observation, command=command)]
+        else:
+            arms = [ArmSpec(label, args.policy, params, args.observation)]
         arms += [ArmSpec(r, r, (), args.observation, reference=True) for r in refs
-                 if not (r == args.policy and not params)]
+                 if not (r == args.policy and not params) and r != label]
         sensor = {k: v for k, v in parse_params(args.sensor).items()}
-        return make_population(cohort, arms, args.max_horizon_h, sensor)
+        out = args.out or Path("trials") / f"{label}-{cohort.name}"
+        beds = BedSettings(str(out), args.base_domain_id, args.domain_span,
+                           args.start_timeout_s, args.max_wall_s)
+        return make_population(cohort, arms, args.max_horizon_h, sensor, beds)
     except (ParameterError, PolicyParameterError, OSError) as exc:
         raise CliError(str(exc)) from None
 
@@ -306,7 +330,7 @@ def cmd_population(args: argparse.Namespace) -> int:
     from preterm_lung_sim.trial.population_report import write_population_report
 
     spec = population_from_args(args)
-    out = args.out or Path("trials") / f"{spec.arms[0].label}-{spec.cohort.name}"
+    out = Path(spec.beds.out_dir)
     print(f"trial: {spec.patients} infants x {len(spec.arms)} arms "
           f"({', '.join(f'{a.label} [{a.observation}]' for a in spec.arms)}), horizon "
           f"{spec.horizon_s / 3600:g} h -> {out}", file=sys.stderr, flush=True)

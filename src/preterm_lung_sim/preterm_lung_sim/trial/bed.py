@@ -118,6 +118,7 @@ class BedConfig:
     observation: str = "truth"  # truth | device (the sensor node publishes device_breath)
     sensor: dict[str, Any] = field(default_factory=dict)  # sensors.SENSOR_PARAMETERS overrides
     seed: int = 0  # the sensor node's seed (device noise, leak episodes)
+    die_with_parent: bool = False  # Linux: the bed's processes get SIGTERM if the trial dies
 
     @property
     def device_on(self) -> bool:
@@ -295,7 +296,9 @@ class Bed:
         try:
             proc = subprocess.Popen(argv, env=child_env(self.config.env, self.domain_id),
                                     stdout=log, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL, start_new_session=True)
+                                    stdin=subprocess.DEVNULL, start_new_session=True,
+                                    preexec_fn=_die_with_parent() if self.config.die_with_parent
+                                    else None)
         except OSError as exc:
             log.close()
             raise TrialError(f"cannot start {argv[0]}: {exc.strerror or exc}") from None
@@ -546,6 +549,25 @@ class Bed:
                             f"wall at t = {sim:.1f} s", sim)
                 return
             time.sleep(POLL_S)
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """A preexec function: SIGTERM to the child when its parent dies (Linux
+    PR_SET_PDEATHSIG), so a killed Dask worker leaves no patient or controller running.
+    libc is loaded here, in the parent: the child (forked from a threaded worker) only
+    makes the one call."""
+    try:
+        import ctypes
+
+        prctl = ctypes.CDLL("libc.so.6", use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    term = int(signal.SIGTERM)
+
+    def preexec() -> None:
+        prctl(1, term)  # PR_SET_PDEATHSIG
+
+    return preexec
 
 
 def _signal_group(proc: subprocess.Popen[bytes], sig: int) -> None:

@@ -44,7 +44,7 @@ from preterm_lung_sim.cohort.spec import CohortSpec
 from preterm_lung_sim.model.params import ParameterError, PatientParams, params_from_mapping
 
 TRIGGER_OFF = {"interventions.cpap_trigger_f_rec": 0.0}
-STATUSES = ("ok", "invalid", "solver_error", "controller_error", "error")
+STATUSES = ("ok", "invalid", "solver_error", "controller_error", "fault", "error")
 HIGH_CPAP_CMH2O = 8.0
 
 #: Result columns besides the sampled parameters (name -> meaning); the Parquet schema.
@@ -54,7 +54,7 @@ ROW_COLUMNS: dict[str, str] = {
     "sample_index": "sampled infant (the same infant in every arm)",
     "seed": "the infant's seed (device noise, leak episodes): the same in every arm",
     "observation": "what the controller read: truth | device",
-    "status": "ok | invalid | solver_error | controller_error | error",
+    "status": "ok | invalid | solver_error | controller_error | fault (ROS bed) | error",
     "message": "why the status is not ok ('' when ok)",
     "failed": "reached the failure criterion within the horizon",
     "censored": "ok and no failure by the horizon",
@@ -122,6 +122,7 @@ class PopulationSpec:
     arms: tuple[ArmSpec, ...]
     horizon_s: float
     sensor: tuple[tuple[str, Any], ...] = ()
+    beds: BedSettings | None = None  # ROS arms: domains and limits (not in the fingerprint)
 
     @property
     def name(self) -> str:
@@ -155,7 +156,8 @@ class PopulationSpec:
 
 
 def make_population(cohort: CohortSpec, arms: list[ArmSpec], horizon_h: float | None = None,
-                    sensor: dict[str, Any] | None = None) -> PopulationSpec:
+                    sensor: dict[str, Any] | None = None, beds: BedSettings | None = None,
+                    ) -> PopulationSpec:
     """Check the cohort (one base arm) and the arms; ParameterError (one line) otherwise."""
     from preterm_lung_sim.control.protocol import load_controller, observations_of
     from preterm_lung_sim.sensors import SensorConfig
@@ -171,6 +173,9 @@ def make_population(cohort: CohortSpec, arms: list[ArmSpec], horizon_h: float | 
     checked = []
     for arm in arms:
         if arm.ros:
+            if arm.observation not in ("truth", "device"):
+                raise ParameterError(f"observation = {arm.observation!r}: truth or device")
+            ros_scenario(cohort.arms[0], {}, 1.0, "check")  # a base the node can run
             checked.append(arm)
             continue
         ctl = load_controller(arm.policy, dict(arm.params))  # PolicyParameterError
@@ -184,7 +189,94 @@ def make_population(cohort: CohortSpec, arms: list[ArmSpec], horizon_h: float | 
         checked.append(ArmSpec(arm.label, arm.policy, arm.params, observation, arm.reference))
     hours = cohort.max_hours if horizon_h is None else min(horizon_h, cohort.max_hours)
     cfg = SensorConfig.make(sensor)
-    return PopulationSpec(cohort, tuple(checked), hours * 3600.0, cfg.values)
+    return PopulationSpec(cohort, tuple(checked), hours * 3600.0, cfg.values, beds)
+
+
+@dataclass(frozen=True)
+class BedSettings:
+    """How ROS arms run: one bed per infant, one ROS_DOMAIN_ID per Dask worker."""
+
+    out_dir: str  # beds go to <out_dir>/beds/<arm>/<sample index>/
+    base_domain_id: int = 170
+    domain_span: int = 30
+    start_timeout_s: float = 60.0
+    max_wall_s: float = 3600.0
+
+
+def ros_scenario(arm: Any, sampled: dict[str, float], horizon_s: float, name: str) -> Any:
+    """A sampled infant as the patient node's scenario (trial.suite.TrialScenario)."""
+    from preterm_lung_sim.model.params import flatten
+    from preterm_lung_sim.model.scenarios import TABLE5
+
+    from .suite import TrialScenario
+
+    table5 = arm.scenario if arm.scenario in TABLE5 else None
+    if table5 is None and arm.preset is None:
+        raise ParameterError(f"arm '{arm.name}': ROS arms need a Table 5 row or a preset as "
+                             "the population's base (not a scenario file)")
+    return TrialScenario(name=name, preset=arm.preset, table5=table5,
+                         variant=arm.variant or "constant",
+                         parameters={**flatten(arm.overrides), **sampled},
+                         horizon_s=horizon_s, events=tuple(arm.events),
+                         controller_parameters={}, trigger_frec=0.9)
+
+
+def _worker_domain(settings: BedSettings) -> int:
+    """This worker's domain: base + the worker's index (LocalCluster names 0..n-1)."""
+    try:
+        from distributed import get_worker
+
+        name = get_worker().name
+        index = int(name) if isinstance(name, int) or str(name).isdigit() else \
+            int(hashlib.sha256(str(name).encode()).hexdigest()[:8], 16)
+    except (ImportError, ValueError):
+        index = os.getpid()
+    return settings.base_domain_id + index % settings.domain_span
+
+
+def run_ros_infant(arm: ArmSpec, base_arm: Any, sampled: dict[str, float], horizon_s: float,
+                   seed: int, sample: int, settings: BedSettings,
+                   sensor: tuple[tuple[str, Any], ...] = ()) -> dict[str, Any]:
+    """One infant as a ROS bed (patient + the arm's controller [+ sensor node]), scored."""
+    import threading
+
+    from .bed import PACKAGE, Bed, BedConfig, ControllerSpec, package_executable
+    from .runner import _score
+
+    nan = math.nan
+    row: dict[str, Any] = {k: nan for k in ROW_COLUMNS}
+    row.update(status="ok", message="", failed=False, censored=False, breaths=0,
+               command_changes=0, observation=arm.observation, horizon_s=horizon_s)
+    try:
+        scenario = ros_scenario(base_arm, sampled, horizon_s, f"infant_{sample}")
+        scenario.patient_params()  # ParameterError: an inadmissible sample
+    except ParameterError as exc:
+        row.update(status="invalid", message=_one_line(exc))
+        return row
+    config = BedConfig(start_timeout_s=settings.start_timeout_s,
+                       max_wall_s=settings.max_wall_s, observation=arm.observation,
+                       sensor=dict(sensor), seed=seed, die_with_parent=True)
+    bed_dir = Path(settings.out_dir) / "beds" / arm.label / str(sample)
+    bed = Bed(scenario, ControllerSpec(arm.label, arm.command), bed_dir,
+              _worker_domain(settings), config, package_executable(PACKAGE, "patient_node"),
+              threading.Event())
+    result = bed.run()
+    entry, _ = _score(result, scenario, config)
+    if entry["status"] not in ("failed", "censored"):
+        fault = entry.get("fault") or {}
+        row.update(status="fault", message=f"{fault.get('kind', entry['status'])}: "
+                                           f"{fault.get('detail', '')}".strip())
+        return row
+    failed = entry["status"] == "failed"
+    span = float(entry["ttf_s"] if failed else entry["scored_span_s"] or 0.0)
+    row.update(failed=failed, censored=not failed, ttf_s=entry["ttf_s"] if failed else nan,
+               observed_s=span, breaths=int(entry["breaths"]),
+               command_changes=int(entry["command_changes"]),
+               cpap_start_s=nan if entry["cpap_onset_s"] is None else entry["cpap_onset_s"],
+               cpap_mean_cmh2o=entry["cpap_mean_cmh2o"], cpap_max_cmh2o=entry["cpap_max_cmh2o"],
+               pressure_time_product_cmh2o_h=entry["pressure_time_product_cmh2o_h"],
+               time_above_8_cmh2o_s=entry["time_above_8_cmh2o_s"])
+    return row
 
 
 # ------------------------------------------------------------------ worker side
@@ -203,6 +295,9 @@ class PopBatch:
     values: tuple[tuple[float, ...], ...]
     sensor: tuple[tuple[str, Any], ...] = ()
     scenario_name: str = "infant"
+    events: tuple[Any, ...] = ()  # the base arm's timeline
+    base_arm: Any = None  # cohort.spec.Arm (ROS arms: the patient node's scenario)
+    beds: BedSettings | None = None
 
 
 def _one_line(exc: BaseException) -> str:
@@ -227,7 +322,8 @@ def pressure_endpoints(cpap: list[tuple[float, float]], initial: float, span_s: 
 
 
 def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: float,
-               seed: int, sensor: Any, name: str) -> dict[str, Any]:
+               seed: int, sensor: Any, name: str, events: tuple[Any, ...] = ()
+               ) -> dict[str, Any]:
     """One infant under one controller: the outcome columns of its row."""
     from preterm_lung_sim.control.loop import run_policy
     from preterm_lung_sim.interface.scenario import Scenario
@@ -238,7 +334,7 @@ def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: 
     row.update(status="ok", message="", failed=False, censored=False, breaths=0,
                command_changes=0, observation=arm.observation, horizon_s=horizon_s)
     try:
-        scenario = Scenario(name, params, horizon_s)
+        scenario = Scenario(name, params, horizon_s, events=events)
         result = run_policy(controller, scenario, arm.observation, seed=seed, sensor=sensor,
                             horizon_s=horizon_s, infant=name)
     except SolverError as exc:
@@ -277,7 +373,7 @@ def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
     for name in batch.parameter_names:
         columns[name] = []
     arm = batch.arm_spec
-    controller = load_controller(arm.policy, dict(arm.params))
+    controller = None if arm.ros else load_controller(arm.policy, dict(arm.params))
     sensor = SensorConfig(batch.sensor) if batch.sensor else None
     for pid, sample, seed, values in zip(batch.patient_ids, batch.sample_indices, batch.seeds,
                                          batch.values, strict=True):
@@ -291,8 +387,12 @@ def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
                        breaths=0, command_changes=0, observation=arm.observation,
                        horizon_s=batch.horizon_s)
         else:
-            row = run_infant(arm, controller, params, batch.horizon_s, seed, sensor,
-                             f"{batch.scenario_name}-{sample}")
+            if arm.ros and batch.beds is not None:
+                row = run_ros_infant(arm, batch.base_arm, sampled, batch.horizon_s, seed,
+                                     sample, batch.beds, batch.sensor)
+            else:
+                row = run_infant(arm, controller, params, batch.horizon_s, seed, sensor,
+                                 f"{batch.scenario_name}-{sample}", batch.events)
         row.update(patient_id=pid, arm=batch.arm, sample_index=sample, seed=seed,
                    worker=worker, wall_s=time.perf_counter() - start,
                    cpu_s=time.process_time() - cpu)
@@ -321,7 +421,9 @@ def plan(spec: PopulationSpec, done: set[int], batch_size: int) -> Iterator[PopB
                 sample_indices=tuple(samples),
                 seeds=tuple(infant_seed(cohort.seed, s) for s in samples),
                 values=tuple(tuple(float(v) for v in values[s]) for s in samples),
-                sensor=spec.sensor, scenario_name=cohort.arms[0].name)
+                sensor=spec.sensor, scenario_name=cohort.arms[0].name,
+                events=tuple(cohort.arms[0].events), base_arm=cohort.arms[0],
+                beds=spec.beds)
 
 
 def run_population(spec: PopulationSpec, out: str | Path, *, client: Any = None,
@@ -333,9 +435,8 @@ def run_population(spec: PopulationSpec, out: str | Path, *, client: Any = None,
     from preterm_lung_sim.cohort import engine, results
 
     out = Path(out)
-    if any(a.ros for a in spec.arms):
-        raise ParameterError("ROS arms in a population trial are not implemented yet "
-                             "(use --policy module:Class; see docs/trials.md)")
+    if any(a.ros for a in spec.arms) and spec.beds is None:
+        raise ParameterError("ROS arms need bed settings (PopulationSpec.beds)")
     results.prepare_output(out, spec)  # type: ignore[arg-type]  # duck-typed spec
     done = results.done_ids(out)
     stats = engine.RunStats(out=out, total_rows=spec.n_rows,
