@@ -1,6 +1,6 @@
 """The interface contract is the one source of truth (no DDS).
 
-README tables, package.xml dependencies, the layering of the packages and the
+The ROS tables of docs/ros.md, package.xml dependencies, the layering of the packages and the
 launch files are checked against the code here.
 """
 
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ast
 import re
+import subprocess
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -86,36 +87,64 @@ def test_no_import_circle_between_cli_and_nodes() -> None:
     assert not (cli_to_nodes and nodes_to_cli), (cli_to_nodes, nodes_to_cli)
 
 
-def readme_section(title: str) -> str:
-    text = (REPO / "README.md").read_text()
-    start = text.index(f"## {title}")
-    end = text.find("\n## ", start + 3)
-    return text[start:end if end > 0 else None]
+ROS_PAGE = REPO / "docs/ros.md"
+TABLES_BEGIN = "<!-- contract tables: begin"
+TABLES_END = "<!-- contract tables: end -->"
 
 
-def test_readme_topic_table_is_the_contract() -> None:
-    section = readme_section("For ROS users")
+def contract_tables_on_page() -> str:
+    """The text between the contract-table markers of docs/ros.md."""
+    text = ROS_PAGE.read_text()
+    assert TABLES_BEGIN in text and TABLES_END in text, f"{ROS_PAGE} lost its table markers"
+    start = text.index("\n", text.index(TABLES_BEGIN)) + 1
+    return text[start:text.index(TABLES_END, start)]
+
+
+def test_ros_page_tables_are_the_contract() -> None:
+    """docs/ros.md holds exactly ``markdown_tables()`` (scripts/update_ros_tables.py)."""
+    assert contract_tables_on_page() == c.markdown_tables().rstrip("\n") + "\n", (
+        "docs/ros.md contract tables are stale: run "
+        ".venv/bin/python scripts/update_ros_tables.py")
+
+
+def test_ros_page_topic_table_is_the_contract() -> None:
+    section = contract_tables_on_page()
     rows = {m.group(1): m.group(0) for m in re.finditer(r"^\| `([^`]+)` \|.*$", section, re.M)}
     for spec in c.TOPICS:
         row = rows.get(spec.name)
-        assert row is not None, f"README 'For ROS users' lacks topic {spec.name}"
+        assert row is not None, f"docs/ros.md lacks topic {spec.name}"
         q = spec.qos
         for word in (spec.msg_type.split("/")[-1], q.reliability, q.durability, str(q.depth)):
             assert word in row, (spec.name, word, row)
 
 
-def test_readme_parameter_table_is_the_contract() -> None:
-    section = readme_section("For ROS users")
+def test_ros_page_parameter_table_is_the_contract() -> None:
+    section = contract_tables_on_page()
     rows = {m.group(1): m.group(0) for m in re.finditer(r"^\| `([^`]+)` \|.*$", section, re.M)}
     for spec in c.PATIENT_PARAMETERS:
         row = rows.get(spec.name)
-        assert row is not None, f"README lacks parameter {spec.name}"
+        assert row is not None, f"docs/ros.md lacks parameter {spec.name}"
         default = spec.default if not isinstance(spec.default, bool) else str(
             spec.default).lower()
         assert f"`{default!s}`" in row or (default == "" and '`""`' in row), (spec.name, row)
         if spec.type in ("double", "choice"):
             assert spec.allowed() in row, (spec.name, spec.allowed(), row)
         assert ("start only" in row) == spec.start_only, (spec.name, row)
+
+
+def test_update_ros_tables_finds_and_fixes_a_stale_page(tmp_path: Path) -> None:
+    """scripts/update_ros_tables.py --check fails on a stale copy; without it, it repairs it."""
+    script = [sys.executable, str(REPO / "scripts/update_ros_tables.py")]
+    ok = subprocess.run([*script, "--check"], capture_output=True, text=True, timeout=60)
+    assert ok.returncode == 0, ok.stderr
+    page = tmp_path / "ros.md"
+    page.write_text(ROS_PAGE.read_text().replace("| `real_time_factor` | `1.0` |",
+                                                 "| `real_time_factor` | `2.0` |"))
+    stale = subprocess.run([*script, "--check", "--page", str(page)], capture_output=True,
+                           text=True, timeout=60)
+    assert stale.returncode == 1 and "stale" in stale.stderr
+    subprocess.run([*script, "--page", str(page)], check=True, capture_output=True, timeout=60)
+    assert page.read_text() == ROS_PAGE.read_text()
 
 
 def test_launch_files_installed_and_use_contract_names() -> None:

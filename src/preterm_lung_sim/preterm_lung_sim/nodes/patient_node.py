@@ -3,7 +3,7 @@
 What the patient does over time (pacing, lockstep, commands, events, reset,
 pause, diagnostics) is :class:`~preterm_lung_sim.runner.runner.PatientRunner`;
 its topics, QoS and parameters are :mod:`preterm_lung_sim.interface.contract`
-(README "For ROS users" lists them).  This module only declares parameters
+(docs/ros.md lists them).  This module only declares parameters
 (on-set validates, post-set applies), owns the publishers, subscriptions
 and services, records what it publishes, and runs the executor in a thread
 while the main thread runs the simulation loop.
