@@ -48,6 +48,10 @@ from .parameters import (
 
 Z95 = 1.959963984540054
 CHI2_95 = 3.841458820694124
+#: The model's numerical accuracy relative to a channel's spread: the integrator at its
+#: default tolerances is 2e-5 ml/s RMS from a 1e-8 reference on a 14 ml/s (SD) flow, 1.4e-6;
+#: intervals never assume less noise than 1e-5 of the spread (noise-free recordings).
+NUMERICAL_FLOOR = 1e-5
 
 
 
@@ -298,13 +302,21 @@ def fit_recording(data: Prepared, prior: PatientParams | dict[str, PatientParams
     names_all = here.names
     cols = [names_all.index(n) for n in model.names]
     rest = [i for i in range(len(names_all)) if i not in cols]
-    jw = here.dy_dx * model.weights[:, None]  # weighted output derivatives at the estimate
+    n, p = len(r_nat), len(cols)
+    # noise per channel: the residual RMS (n - p degrees of freedom), never below the
+    # model's numerical accuracy (NUMERICAL_FLOOR of the channel's spread)
+    w_eff = np.empty(n)
+    for ch, sl in model.channel_slices.items():
+        scale = float(np.std(model.measured[sl]))
+        sd = max(rms[ch] * math.sqrt(n / max(n - p, 1)), NUMERICAL_FLOOR * scale)
+        w_eff[sl] = 1.0 / sd
+    jw = here.dy_dx * w_eff[:, None]  # output derivatives at the estimate, noise units
     js, jc = jw[:, cols], jw[:, rest]
-    n, p = js.shape
     rw = model.residuals(x_hat)
-    s2 = float(rw @ rw) / max(n - p, 1)
+    # the same noise level for the profile's chi-square (weighted units of the fit)
+    s2_profile = float(np.max((model.weights / w_eff) ** 2))
     fim_inv = np.linalg.pinv(js.T @ js)
-    cov_noise = fim_inv * s2 * inflation
+    cov_noise = fim_inv * inflation
     gain = fim_inv @ (js.T @ jc)  # d x_hat / d x_fixed
     p_c = np.diag(here.prior_dx[rest] ** 2)
     cov = cov_noise + gain @ p_c @ gain.T
@@ -329,7 +341,7 @@ def fit_recording(data: Prepared, prior: PatientParams | dict[str, PatientParams
         j = model.names.index(name)
         est = estimates[j]
         est.profile_curve, est.profile, calls = _profile(model, x_hat, j, se_noise[j],
-                                                          s2 * inflation)
+                                                          s2_profile * inflation)
         sims += calls
     vals = model.values(x_hat)
     # the fitted infant is the prior (not the fit base) with the estimates

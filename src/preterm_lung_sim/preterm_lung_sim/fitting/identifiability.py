@@ -130,7 +130,7 @@ def select(names: list[str], dy_dx: np.ndarray, weights: np.ndarray, scales: np.
         if delta[i] == 0.0:
             info[i] = (False, "no effect on the recorded signals", gamma, se)
         elif gamma > gamma_max:
-            info[i] = (False, f"collinear (gamma {gamma:.1f} > {gamma_max:g})", gamma, se)
+            info[i] = (False, f"collinear (gamma {gamma:.3g} > {gamma_max:g})", gamma, se)
         elif not se < se_fraction * prior_dx[i]:
             info[i] = (False, f"effect below the noise (SE {se:.3g} >= "
                               f"{se_fraction:g} x prior {prior_dx[i]:.3g})", gamma, se)

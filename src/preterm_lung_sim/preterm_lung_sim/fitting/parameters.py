@@ -10,9 +10,8 @@ upper bound) and derived values (V_0, b_w follow nu and c_w).
 Each parameter is fitted in a transformed coordinate ``x``: ``log`` (positive
 parameters: x = ln theta, so a step in x is a relative change), ``neglog``
 (negative ones, k_s: x = ln(-theta)) or ``linear`` (c_w, whose prior is 0).
-Bounds: the model's declared range (``model/ranges.py`` ``all_ranges()`` when
-it exists, else ``model/params.py`` ``RANGES``) intersected with a plausibility
-box of a factor :data:`BOX_FACTOR` around the prior (linear ones: +-
+Bounds: the model's declared range (``model/ranges.py`` ``all_ranges()``)
+intersected with a plausibility box of a factor :data:`BOX_FACTOR` around the prior (linear ones: +-
 :data:`LINEAR_BOX` in their unit), so the optimiser never leaves the domain
 the model was written for.
 """
@@ -23,7 +22,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from preterm_lung_sim.model.params import RANGES, PatientParams, to_flat_dict
+from preterm_lung_sim.model.params import PatientParams, to_flat_dict
 
 #: Candidate parameters, in a fixed order (the report's and the Jacobian's columns).
 CANDIDATES: tuple[str, ...] = (
@@ -84,17 +83,11 @@ _UNITS = (("_cmh2o_s2_l2", "cmH2O s^2/L^2"), ("_cmh2o_s2_l", "cmH2O s^2/L"),
 
 
 def declared_range(name: str) -> tuple[float, float]:
-    """(low, high) the model accepts for ``name`` (ranges.all_ranges() if present)."""
-    try:  # a helper is moving the ranges to model/ranges.py
-        from preterm_lung_sim.model import ranges as _ranges  # type: ignore[attr-defined]
+    """(low, high) the model accepts for ``name`` (``model.ranges.all_ranges()``)."""
+    from preterm_lung_sim.model.ranges import all_ranges
 
-        table: Any = _ranges.all_ranges()
-        entry = table[name]
-    except (ImportError, AttributeError, KeyError, TypeError):
-        entry = RANGES[name]
-    if hasattr(entry, "low") and hasattr(entry, "high"):
-        return float(entry.low), float(entry.high)
-    return float(entry[0]), float(entry[1])
+    rng = all_ranges()[name]
+    return float(rng.low), float(rng.high)
 
 
 def unit_of(name: str) -> str:
