@@ -106,13 +106,13 @@ def test_v0_choice_printed_35ml_would_move_frc() -> None:
     ("set_airway_opening_pressure", 31.0), ("set_larynx_resistance", 0.5),
     ("set_larynx_resistance", float("inf")),
 ])
-def test_commands_outside_accepted_range_are_rejected(setter: str, value: float) -> None:
+def test_commands_outside_allowed_range_are_rejected(setter: str, value: float) -> None:
     """The core's command check (the node uses the same one); the state is untouched."""
     from preterm_lung_sim.model.patient import Patient
 
     patient = Patient(preset_params("high_cw"))
     before = patient.state.tobytes()
-    with pytest.raises(ParameterError, match="outside the accepted range"):
+    with pytest.raises(ParameterError, match=r"outside the allowed range|is not a number"):
         getattr(patient, setter)(value)
     assert patient.state.tobytes() == before
 

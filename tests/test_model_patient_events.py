@@ -199,6 +199,6 @@ def test_apnea_is_not_a_breath_for_the_volume_loss(high_cw: PatientParams) -> No
 @pytest.mark.parametrize("bad", [0.0, -1.0, 600.5, math.inf, math.nan, True, "20"])
 def test_apnea_duration_validated(high_cw: PatientParams, bad: Any) -> None:
     patient = Patient(high_cw)
-    with pytest.raises(ParameterError, match=r"apnea duration_s .* \(0, 600\]"):
+    with pytest.raises(ParameterError, match=r"^apnea_s = .* \(0, 600\]"):
         patient.start_apnea(bad)
     assert patient.state[0]["apnea_request_s"] == 0.0 and not patient.state[0]["in_apnea"]

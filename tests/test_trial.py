@@ -53,7 +53,7 @@ def _one(**entry: object) -> dict[str, object]:
                                                "larynx_resistance_cmh2o_s_l, cpap_pressure_cmh2o"),
     ({"events": [{"at_s": 10, "cpap_pressure_cmh2o": 5}]}, "controller under test sets CPAP"),
     ({"events": [{"at_s": 10, "larynx_resistance_cmh2o_s_l": 0.0}]},
-     "larynx_resistance = 0.0 cmH2O s/L is outside the accepted range [1, 5000]"),
+     "larynx_resistance = 0.0 cmH2O s/L is outside the allowed range [1, 5000]"),
     ({"controller_parameters": {"x": [1, 2]}}, "controller_parameters must map"),
 ])
 def test_bad_suites_fail_at_load_naming_the_entry(entry: dict[str, object], message: str

@@ -31,7 +31,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from preterm_lung_sim.model.params import ParameterError
-from preterm_lung_sim.model.patient import COMMAND_RANGES, SAMPLE_COLUMNS
+from preterm_lung_sim.model.patient import SAMPLE_COLUMNS
+from preterm_lung_sim.model.ranges import CPAP_PRESSURE, LARYNX_RESISTANCE
 
 # ----------------------------------------------------------------------- QoS
 
@@ -126,11 +127,11 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("/diagnostics", DIAGNOSTIC_ARRAY, DIAGNOSTICS_QOS, "out",
               "status (OK/WARN/ERROR) and counters", rate="1 Hz wall and on events"),
     TopicSpec("cpap_pressure", FLOAT64, COMMAND_QOS, "in",
-              "airway-opening pressure P_ao (CPAP)", COMMAND_RANGES["cpap_pressure"][2],
-              COMMAND_RANGES["cpap_pressure"][:2], rate="when changed"),
+              "airway-opening pressure P_ao (CPAP)", CPAP_PRESSURE.unit,
+              (CPAP_PRESSURE.low, CPAP_PRESSURE.high), rate="when changed"),
     TopicSpec("larynx_resistance", FLOAT64, COMMAND_QOS, "in",
               "expiratory laminar upper-airway resistance R_u,m (20 normal, 200 braking)",
-              COMMAND_RANGES["larynx_resistance"][2], COMMAND_RANGES["larynx_resistance"][:2],
+              LARYNX_RESISTANCE.unit, (LARYNX_RESISTANCE.low, LARYNX_RESISTANCE.high),
               rate="when changed"),
     TopicSpec("breath_ack", UINT32, ACK_QOS, "in",
               "lockstep: the index of the last breath a controller has handled",
@@ -292,7 +293,7 @@ CONTROLLER_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("trigger_frec", "double", 0.9,
               "apply CPAP the first time F_rec,EI falls below this", 0.0, 1.0, low_open=True),
     ParamSpec("cpap_cmh2o", "double", 5.0, "the CPAP level applied (cmH2O)",
-              *COMMAND_RANGES["cpap_pressure"][:2]),
+              CPAP_PRESSURE.low, CPAP_PRESSURE.high),
 )
 
 #: Parameters every rclpy node has (``ros2 param dump`` writes them); accepted, not ours.

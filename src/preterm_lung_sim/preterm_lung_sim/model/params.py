@@ -10,10 +10,13 @@ One file configures both the ROS node and the batch CLI::
           a_mus_cmh2o: 1.85
 
 Every group below is a dataclass; its fields are the parameter names
-(``chest_wall.d_w_cmh2o`` as a ROS parameter). Values keep the paper's units
-(Tables 2, 3, 6); :func:`to_internal` converts them once (see :mod:`units`).
-Derived values (VC, V_0, b_w, a_w, alpha, FRC, P_el(0)) are computed, never
-typed twice.
+(``chest_wall.d_w_cmh2o`` as a ROS parameter), each declared with its allowed
+:class:`~.ranges.Range` (``ranged(default, Range(...))``). Values keep the
+paper's units (Tables 2, 3, 6); :func:`.state.constants` converts them once
+(see :mod:`units`). Derived values (VC, V_0, b_w, a_w, alpha, FRC, P_el(0))
+are computed, never typed twice. The core knows only its own names: node
+parameters (``real_time_factor``, ``use_sim_time``, ...) are the caller's to
+strip (``interface.contract.split_parameters``).
 """
 
 from __future__ import annotations
@@ -23,39 +26,27 @@ import gc
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import yaml
 
+from .ranges import APNEA_DURATION, CPAP_PRESSURE, LARYNX_RESISTANCE, ParameterError, Range
 from .volume_loss import DRIVES, GAMMA_UPDATES, OPEN_FRACTIONS, RULES
 
-
-class ParameterError(ValueError):
-    """A parameter is unknown, malformed or outside its allowed range."""
+_T = TypeVar("_T")
 
 
-#: Keys that configure the ROS node, accepted (and ignored) by the core.
-NODE_PARAMETER_NAMES = frozenset(
-    {
-        "use_sim_time",
-        "real_time_factor",
-        "publish_rate_hz",
-        "chunk_s",
-        "record_path",
-        "publish_clock",
-        "start_paused",
-        "stop_on_failure",
-        "qos_overrides",
-    }
-)
+def ranged(default: _T, allowed: Range) -> _T:
+    """A parameter field: its default and its allowed range (read by :func:`check_value`)."""
+    return field(default=default, metadata={"range": allowed})
 
 
 @dataclass(frozen=True)
 class Volumes:
     """Lung volumes (Table 2)."""
 
-    tlc_ml: float = 63.0
-    rv_ml: float = 23.0
+    tlc_ml: float = ranged(63.0, Range(0.0, 10000.0, low_open=True))
+    rv_ml: float = ranged(23.0, Range(0.0, 10000.0, low_open=True))
 
 
 @dataclass(frozen=True)
@@ -75,13 +66,13 @@ class Lung:
     gamma/(1 + exp(-(P_el - c_F)/d_F))).
     """
 
-    k_per_cmh2o: float = 0.07
-    beta: float = 0.01
-    gamma: float = 1.0
-    c_f_cmh2o: float = 0.125
-    d_f_cmh2o: float = 0.5
-    alpha_from_beta: bool = True
-    alpha_value: float = 0.0
+    k_per_cmh2o: float = ranged(0.07, Range(0.0, 10.0, low_open=True))
+    beta: float = ranged(0.01, Range(0.0, 1.0, low_open=True, high_open=True))
+    gamma: float = ranged(1.0, Range(0.0, 1.0, low_open=True))
+    c_f_cmh2o: float = ranged(0.125, Range(0.0, 100.0, low_open=True))
+    d_f_cmh2o: float = ranged(0.5, Range(0.0, 100.0, low_open=True))
+    alpha_from_beta: bool = ranged(True, Range.boolean())
+    alpha_value: float = ranged(0.0, Range(-10.0, 1.0, high_open=True))
 
 
 @dataclass(frozen=True)
@@ -93,30 +84,30 @@ class ChestWall:
     for c_w = 0; see docs/model.md, "V_0 and b_w").
     """
 
-    nu: float = 0.25
-    v0_ml: float = 0.0
-    b_w_ml: float = 0.0
-    c_w_cmh2o: float = 0.0
-    d_w_cmh2o: float = 0.48
+    nu: float = ranged(0.25, Range(0.0, 1.0, low_open=True, high_open=True))
+    v0_ml: float = ranged(0.0, Range(0.0, 10000.0))
+    b_w_ml: float = ranged(0.0, Range(0.0, 10000.0))
+    c_w_cmh2o: float = ranged(0.0, Range(-50.0, 50.0))
+    d_w_cmh2o: float = ranged(0.48, Range(0.0, 100.0, low_open=True))
 
 
 @dataclass(frozen=True)
 class CollapsibleAirway:
     """Collapsible airway, Eqs (6) and (8), Table 2."""
 
-    v_c_max_ml: float = 2.5
-    c_c_cmh2o: float = 4.4
-    d_c_cmh2o: float = 4.4
-    k_c_cmh2o_s_l: float = 0.1
+    v_c_max_ml: float = ranged(2.5, Range(0.0, 1000.0, low_open=True))
+    c_c_cmh2o: float = ranged(4.4, Range(-100.0, 100.0))
+    d_c_cmh2o: float = ranged(4.4, Range(0.0, 100.0, low_open=True))
+    k_c_cmh2o_s_l: float = ranged(0.1, Range(0.0, 1e4, low_open=True))
 
 
 @dataclass(frozen=True)
 class SmallAirways:
     """Small-airway resistance R_s(V_A), Eq (7), Table 2."""
 
-    r_s_m_cmh2o_s_l: float = 12.0
-    r_s_d_cmh2o_s_l: float = 20.0
-    k_s: float = -15.0
+    r_s_m_cmh2o_s_l: float = ranged(12.0, Range(0.0, 1e4))
+    r_s_d_cmh2o_s_l: float = ranged(20.0, Range(0.0, 1e4))
+    k_s: float = ranged(-15.0, Range(-1000.0, 0.0))
 
 
 @dataclass(frozen=True)
@@ -129,41 +120,41 @@ class UpperAirway:
     (Table 3: R_u,m 20 -> 200, K_u 60 -> 600).
     """
 
-    i_u_cmh2o_s2_l: float = 0.33
-    r_u_m_cmh2o_s_l: float = 20.0
-    k_u_cmh2o_s2_l2: float = 60.0
-    expiratory_r_u_m_cmh2o_s_l: float = 20.0
+    i_u_cmh2o_s2_l: float = ranged(0.33, Range(0.0, 100.0, low_open=True))
+    r_u_m_cmh2o_s_l: float = ranged(20.0, Range(0.0, 1e5, low_open=True))
+    k_u_cmh2o_s2_l2: float = ranged(60.0, Range(0.0, 1e6))
+    expiratory_r_u_m_cmh2o_s_l: float = ranged(20.0, LARYNX_RESISTANCE)
 
 
 @dataclass(frozen=True)
 class Viscoelastic:
     """Kelvin-Voigt lung tissue, Table 2."""
 
-    c_ve_l_cmh2o: float = 0.005
-    r_ve_cmh2o_s_l: float = 20.0
+    c_ve_l_cmh2o: float = ranged(0.005, Range(0.0, 10.0, low_open=True))
+    r_ve_cmh2o_s_l: float = ranged(20.0, Range(0.0, 1e5, low_open=True))
 
 
 @dataclass(frozen=True)
 class Breathing:
     """Muscle pressure Eq (13) and the breathing pattern (Computational procedures)."""
 
-    a_mus_cmh2o: float = 1.85
-    rate_br_min: float = 60.0
-    rate_mode: str = "constant"
-    target_minute_ventilation_ml_min: float = 360.0
-    rate_window_breaths: int = 60
-    apnea: bool = False
-    apnea_start_s: float = 120.0
-    apnea_duration_s: float = 20.0
+    a_mus_cmh2o: float = ranged(1.85, Range(0.0, 50.0))
+    rate_br_min: float = ranged(60.0, Range(1.0, 300.0))
+    rate_mode: str = ranged("constant", Range.choice("constant", "variable"))
+    target_minute_ventilation_ml_min: float = ranged(360.0, Range(1.0, 1e5))
+    rate_window_breaths: int = ranged(60, Range(1, 10000, kind="int"))
+    apnea: bool = ranged(False, Range.boolean())
+    apnea_start_s: float = ranged(120.0, Range(0.0, 1e7))
+    apnea_duration_s: float = ranged(20.0, APNEA_DURATION)
 
 
 @dataclass(frozen=True)
 class Interventions:
     """CPAP (airway-opening pressure) and its automatic trigger."""
 
-    p_ao_cmh2o: float = 0.0
-    cpap_trigger_f_rec: float = 0.0
-    cpap_pressure_cmh2o: float = 5.0
+    p_ao_cmh2o: float = ranged(0.0, CPAP_PRESSURE)
+    cpap_trigger_f_rec: float = ranged(0.0, Range(0.0, 1.0, high_open=True))
+    cpap_pressure_cmh2o: float = ranged(5.0, CPAP_PRESSURE)
 
 
 @dataclass(frozen=True)
@@ -183,36 +174,36 @@ class VolumeLoss:
     Defaults: the calibrated reading of docs/model.md, "Volume-loss rule".
     """
 
-    enabled: bool = True
-    rule: str = "brown_ratio"
-    drive: str = "ei"
-    open_fraction: str = "f_rec"
-    gamma_update: str = "follows_closed"
-    d_f_rate: float = 1.0
-    brown_volume_ratio: float = 2.0
-    gain: float = 0.07608
-    permanent_closure_fraction: float = 0.0
-    failure_volume_loss: float = 0.9
+    enabled: bool = ranged(True, Range.boolean())
+    rule: str = ranged("brown_ratio", Range.choice(*RULES))
+    drive: str = ranged("ei", Range.choice(*DRIVES))
+    open_fraction: str = ranged("f_rec", Range.choice(*OPEN_FRACTIONS))
+    gamma_update: str = ranged("follows_closed", Range.choice(*GAMMA_UPDATES))
+    d_f_rate: float = ranged(1.0, Range(0.0, 10.0))
+    brown_volume_ratio: float = ranged(2.0, Range(1.0, 100.0, low_open=True))
+    gain: float = ranged(0.07608, Range(0.0, 1e4))
+    permanent_closure_fraction: float = ranged(0.0, Range(0.0, 1.0))
+    failure_volume_loss: float = ranged(0.9, Range(0.0, 1.0, low_open=True, high_open=True))
 
 
 @dataclass(frozen=True)
 class Initial:
     """Initial conditions, Table 6. P_el(0) = P_el at FRC unless overridden."""
 
-    flow_ml_s: float = 0.0
-    v_c_ml: float = 0.0001
-    p_el_from_frc: bool = True
-    p_el_cmh2o: float = 0.954
-    p_ve_cmh2o: float = 0.0
+    flow_ml_s: float = ranged(0.0, Range(-1e4, 1e4))
+    v_c_ml: float = ranged(0.0001, Range(0.0, 1000.0, low_open=True))
+    p_el_from_frc: bool = ranged(True, Range.boolean())
+    p_el_cmh2o: float = ranged(0.954, Range(0.0, 100.0, low_open=True))
+    p_ve_cmh2o: float = ranged(0.0, Range(-100.0, 100.0))
 
 
 @dataclass(frozen=True)
 class Solver:
     """Integrator tolerances (Rodas4, analytic Jacobian)."""
 
-    rtol: float = 3e-4
-    atol: float = 3e-6
-    max_step_s: float = 0.1
+    rtol: float = ranged(3e-4, Range(1e-14, 1e-2))
+    atol: float = ranged(3e-6, Range(1e-16, 1e-2))
+    max_step_s: float = ranged(0.1, Range(1e-5, 10.0))
 
 
 @dataclass(frozen=True)
@@ -287,7 +278,6 @@ def recruitment_alpha(beta: float, gamma: float, c_f: float, d_f: float) -> floa
     return ((1.0 + e) * beta - gamma) / e
 
 
-GROUPS: dict[str, type] = {f.name: f.type for f in fields(PatientParams)}  # type: ignore[misc]
 _GROUP_CLASSES = {
     "volumes": Volumes,
     "lung": Lung,
@@ -303,106 +293,29 @@ _GROUP_CLASSES = {
     "solver": Solver,
 }
 
-INF = math.inf
-#: (low, high, low_inclusive, high_inclusive) per numeric parameter.
-RANGES: dict[str, tuple[float, float, bool, bool]] = {
-    "volumes.tlc_ml": (0.0, 10000.0, False, True),
-    "volumes.rv_ml": (0.0, 10000.0, False, True),
-    "lung.k_per_cmh2o": (0.0, 10.0, False, True),
-    "lung.beta": (0.0, 1.0, False, False),
-    "lung.gamma": (0.0, 1.0, False, True),
-    "lung.c_f_cmh2o": (0.0, 100.0, False, True),
-    "lung.d_f_cmh2o": (0.0, 100.0, False, True),
-    "lung.alpha_value": (-10.0, 1.0, True, False),
-    "chest_wall.nu": (0.0, 1.0, False, False),
-    "chest_wall.v0_ml": (0.0, 10000.0, True, True),
-    "chest_wall.b_w_ml": (0.0, 10000.0, True, True),
-    "chest_wall.c_w_cmh2o": (-50.0, 50.0, True, True),
-    "chest_wall.d_w_cmh2o": (0.0, 100.0, False, True),
-    "collapsible_airway.v_c_max_ml": (0.0, 1000.0, False, True),
-    "collapsible_airway.c_c_cmh2o": (-100.0, 100.0, True, True),
-    "collapsible_airway.d_c_cmh2o": (0.0, 100.0, False, True),
-    "collapsible_airway.k_c_cmh2o_s_l": (0.0, 1e4, False, True),
-    "small_airways.r_s_m_cmh2o_s_l": (0.0, 1e4, True, True),
-    "small_airways.r_s_d_cmh2o_s_l": (0.0, 1e4, True, True),
-    "small_airways.k_s": (-1000.0, 0.0, True, True),
-    "upper_airway.i_u_cmh2o_s2_l": (0.0, 100.0, False, True),
-    "upper_airway.r_u_m_cmh2o_s_l": (0.0, 1e5, False, True),
-    "upper_airway.k_u_cmh2o_s2_l2": (0.0, 1e6, True, True),
-    "upper_airway.expiratory_r_u_m_cmh2o_s_l": (0.0, 1e5, False, True),
-    "viscoelastic.c_ve_l_cmh2o": (0.0, 10.0, False, True),
-    "viscoelastic.r_ve_cmh2o_s_l": (0.0, 1e5, False, True),
-    "breathing.a_mus_cmh2o": (0.0, 50.0, True, True),
-    "breathing.rate_br_min": (1.0, 300.0, True, True),
-    "breathing.target_minute_ventilation_ml_min": (1.0, 1e5, True, True),
-    "breathing.rate_window_breaths": (1, 10000, True, True),
-    "breathing.apnea_start_s": (0.0, 1e7, True, True),
-    "breathing.apnea_duration_s": (0.0, 3600.0, False, True),
-    "interventions.p_ao_cmh2o": (-5.0, 30.0, True, True),
-    "interventions.cpap_trigger_f_rec": (0.0, 1.0, True, False),
-    "interventions.cpap_pressure_cmh2o": (-5.0, 30.0, True, True),
-    "volume_loss.d_f_rate": (0.0, 10.0, True, True),
-    "volume_loss.brown_volume_ratio": (1.0, 100.0, False, True),
-    "volume_loss.gain": (0.0, 1e4, True, True),
-    "volume_loss.permanent_closure_fraction": (0.0, 1.0, True, True),
-    "volume_loss.failure_volume_loss": (0.0, 1.0, False, False),
-    "initial.flow_ml_s": (-1e4, 1e4, True, True),
-    "initial.v_c_ml": (0.0, 1000.0, False, True),
-    "initial.p_el_cmh2o": (0.0, 100.0, False, True),
-    "initial.p_ve_cmh2o": (-100.0, 100.0, True, True),
-    "solver.rtol": (1e-14, 1e-2, True, True),
-    "solver.atol": (1e-16, 1e-2, True, True),
-    "solver.max_step_s": (1e-5, 10.0, True, True),
+#: Every parameter's allowed range, from the field declarations ('group.field' -> Range).
+PARAMETER_RANGES: dict[str, Range] = {
+    f"{gname}.{f.name}": f.metadata["range"]
+    for gname, cls in _GROUP_CLASSES.items() for f in fields(cls)
 }
-CHOICES: dict[str, tuple[str, ...]] = {
-    "breathing.rate_mode": ("constant", "variable"),
-    "volume_loss.rule": tuple(RULES),
-    "volume_loss.drive": tuple(DRIVES),
-    "volume_loss.open_fraction": tuple(OPEN_FRACTIONS),
-    "volume_loss.gamma_update": tuple(GAMMA_UPDATES),
-}
+
+
+def parameter_range(name: str) -> Range:
+    """The allowed range of parameter ``group.field``; ParameterError if unknown."""
+    allowed = PARAMETER_RANGES.get(name)
+    if allowed is None:
+        raise ParameterError(f"unknown parameter '{name}'")
+    return allowed
 
 
 def describe_range(name: str) -> str:
-    """Human-readable allowed range of a numeric parameter."""
-    lo, hi, lo_inc, hi_inc = RANGES[name]
-    return f"{'[' if lo_inc else '('}{lo:g}, {hi:g}{']' if hi_inc else ')'}"
+    """Human-readable allowed values of a parameter (``(0, 100]``, ``one of a, b``)."""
+    return parameter_range(name).describe()
 
 
 def check_value(name: str, value: Any) -> Any:
     """Validate one parameter value; return it coerced to the declared type."""
-    group, _, key = name.partition(".")
-    cls = _GROUP_CLASSES.get(group)
-    if cls is None or key not in {f.name for f in fields(cls)}:
-        raise ParameterError(f"unknown parameter '{name}'")
-    default = getattr(cls(), key)
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ParameterError(f"parameter '{name}' = {value!r}: must be true or false")
-        return value
-    if isinstance(default, str):
-        allowed = CHOICES[name]
-        if value not in allowed:
-            raise ParameterError(
-                f"parameter '{name}' = {value!r}: must be one of {', '.join(allowed)}"
-            )
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(f"parameter '{name}' = {value!r}: must be a number")
-    number = float(value)
-    lo, hi, lo_inc, hi_inc = RANGES[name]
-    ok = math.isfinite(number)
-    ok = ok and (number >= lo if lo_inc else number > lo)
-    ok = ok and (number <= hi if hi_inc else number < hi)
-    if not ok:
-        raise ParameterError(
-            f"parameter '{name}' = {value!r} is outside the allowed range {describe_range(name)}"
-        )
-    if isinstance(default, int):
-        if number != int(number):
-            raise ParameterError(f"parameter '{name}' = {value!r}: must be an integer")
-        return int(number)
-    return number
+    return parameter_range(name).check(f"parameter '{name}'", value)
 
 
 def validate(p: PatientParams) -> None:
@@ -456,8 +369,6 @@ def params_from_mapping(
     base = base or PatientParams()
     per_group: dict[str, dict[str, Any]] = {}
     for name, value in flatten(overrides).items():
-        if name in NODE_PARAMETER_NAMES:
-            continue
         per_group.setdefault(name.partition(".")[0], {})[name.partition(".")[2]] = check_value(
             name, value
         )

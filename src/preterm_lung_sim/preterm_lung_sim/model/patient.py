@@ -20,38 +20,27 @@ from . import equations as eq
 from . import integrator as ig
 from . import state as st
 from . import units
-from .params import (
-    NODE_PARAMETER_NAMES,
-    ParameterError,
-    PatientParams,
-    check_value,
-    flatten,
-    params_from_mapping,
-)
+from .params import ParameterError, PatientParams, check_value, flatten, params_from_mapping
+from .ranges import APNEA, APNEA_DURATION, COMMANDS
 
 #: Column names of a sample row: time, breath index, then the outputs.
 SAMPLE_COLUMNS = ("t_s", "breath_index", *eq.OUTPUT_NAMES)
 
-#: Accepted command ranges (physiological): name -> (low, high, unit). CPAP is a
-#: non-negative airway-opening pressure; the larynx command is the expiratory R_u,m.
+#: Command ranges as (low, high, unit), a view of :data:`.ranges.COMMANDS` (the one
+#: definition; check through :func:`check_command`).
 COMMAND_RANGES: dict[str, tuple[float, float, str]] = {
-    "cpap_pressure": (0.0, 30.0, "cmH2O"),
-    "larynx_resistance": (1.0, 5000.0, "cmH2O s/L"),
+    name: (allowed.low, allowed.high, allowed.unit) for name, allowed in COMMANDS.items()
 }
 
 
 def check_command(name: str, value: float) -> float:
-    """Validate a command value; raise ParameterError naming it and the accepted range."""
-    lo, hi, unit = COMMAND_RANGES[name]
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value) and lo <= value <= hi):
-        raise ParameterError(f"{name} = {value!r} {unit} is outside the accepted range "
-                             f"[{lo:g}, {hi:g}]")
-    return float(value)
+    """Validate a command value; raise ParameterError naming it and the allowed range."""
+    return float(COMMANDS[name].check(name, value))
 
 
-#: Apnea length accepted by :meth:`Patient.start_apnea` (s): (low, high], exclusive low.
-APNEA_DURATION_RANGE_S = (0.0, 600.0)
+#: Apnea length accepted by :meth:`Patient.start_apnea` (s): (low, high], exclusive low;
+#: a view of :data:`.ranges.APNEA_DURATION`.
+APNEA_DURATION_RANGE_S = (APNEA_DURATION.low, APNEA_DURATION.high)
 
 #: Parameters that :meth:`Patient.update_parameters` may change mid-run: group ->
 #: allowed fields (None = every field of the group). Everything else is part of the
@@ -93,13 +82,8 @@ def check_mid_run(name: str) -> None:
 
 
 def check_apnea_duration(duration_s: float) -> float:
-    """Validate an apnea length (s); ParameterError naming it and the accepted range."""
-    lo, hi = APNEA_DURATION_RANGE_S
-    if not (isinstance(duration_s, (int, float)) and not isinstance(duration_s, bool)
-            and math.isfinite(duration_s) and lo < duration_s <= hi):
-        raise ParameterError(f"apnea duration_s = {duration_s!r} s is outside the accepted "
-                             f"range ({lo:g}, {hi:g}]")
-    return float(duration_s)
+    """Validate an apnea length (s); ParameterError naming it and the allowed range."""
+    return float(APNEA_DURATION.check(APNEA, duration_s))
 
 
 class SolverError(RuntimeError):
@@ -200,11 +184,10 @@ class Patient:
         the breathing pattern (A_mus, rate) from the next breath, so Eq (13)
         stays continuous within a breath; at a breath boundary (e.g. after
         :meth:`run_breaths`) that is the breath about to start.
-        ``self.params`` reflects the new values. Node-only keys
-        (``use_sim_time`` ...) are ignored as in parameter files.
+        ``self.params`` reflects the new values. Only model parameters are
+        accepted (a node parameter is an unknown parameter here).
         """
-        flat = {k: v for k, v in flatten(dict(overrides)).items()
-                if k not in NODE_PARAMETER_NAMES}
+        flat = flatten(dict(overrides))
         for name, value in flat.items():
             check_value(name, value)  # unknown names and bad values first
             check_mid_run(name)
@@ -305,8 +288,3 @@ class Patient:
             what = ("step size underflow" if status == ig.STEP_TOO_SMALL
                     else "state left the model's domain")
             raise SolverError(f"integrator stopped at t = {self.t_s:.3f} s: {what}")
-
-
-def breath_dicts(metrics: np.ndarray) -> list[dict[str, float]]:
-    """Metric rows as dicts keyed by BreathMetrics field names."""
-    return [dict(zip(bl.METRIC_NAMES, map(float, row), strict=True)) for row in metrics]

@@ -23,12 +23,10 @@ from rclpy.parameter import Parameter
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.interface.scenario import Scenario, load_scenario
 from preterm_lung_sim.model.params import (
-    CHOICES,
-    RANGES,
     ParameterError,
     PatientParams,
     check_value,
-    describe_range,
+    parameter_range,
     params_from_mapping,
     to_flat_dict,
 )
@@ -44,10 +42,10 @@ def _model_type(name: str) -> type:
 
 def _model_descriptor(name: str, value: Any) -> ParameterDescriptor:
     desc = ParameterDescriptor(description=f"model parameter {name}", dynamic_typing=True)
-    if name in RANGES:
-        desc.additional_constraints = f"allowed {describe_range(name)}"
-    elif name in CHOICES:
-        desc.additional_constraints = "one of " + ", ".join(CHOICES[name])
+    allowed = parameter_range(name)
+    if allowed.kind != "bool":
+        desc.additional_constraints = (allowed.describe() if allowed.kind == "choice"
+                                       else f"allowed {allowed.describe()}")
     return desc
 
 
