@@ -393,7 +393,8 @@ def _identify(data: Prepared, base: PatientParams, point: dict[str, Any],
         [fit_parameter(n, flat) for n in candidates if n not in FORCED] + \
         [offset_parameter(float(point[OFFSET]), period)]
     model = FitModel(data, here, params, sigma)
-    x = np.array([p.to_x(float(flat_here.get(p.name, point.get(p.name)))) for p in params])
+    x = np.array([p.to_x(float(flat_here[p.name] if p.name in flat_here else point[p.name]))
+                  for p in params])
     dy = model.output_jacobian(x)
     scales = np.concatenate([np.full(int(m.sum()), float(np.nanstd(v[m])))
                              for v, m in _channels(data)])
