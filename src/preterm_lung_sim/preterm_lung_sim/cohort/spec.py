@@ -155,7 +155,10 @@ def _arm(name: str, body: Any, default_hours: float, where: str) -> Arm:
                 scenario = key
                 base = scenario_params(TABLE5[key], variant or "constant", overrides or None)
             else:  # a scenario file: its parameters, events and horizon (one infant)
-                resolved = load_scenario(str(scenario), flatten(overrides), variant=variant)
+                try:
+                    resolved = load_scenario(str(scenario), flatten(overrides), variant=variant)
+                except ParameterError as exc:
+                    raise ParameterError(f"scenario = {scenario!r}: {exc}") from None
                 scenario, base, events = str(scenario), resolved.params, resolved.events
                 if hours_given is None and resolved.horizon_s:
                     hours = resolved.horizon_s / 3600.0

@@ -207,7 +207,18 @@ class PatientRunner:
         return self.engine.offset_s
 
     def _cut(self) -> Cut:
+        """How the loop cuts time for the current settings.
+
+        Lockstep as fast as possible (``breath_sync``, ``real_time_factor`` 0) takes
+        one breath (with its samples) per step: the loop waits at every breath end
+        anyway, and a controller's command then applies exactly at the end of the
+        breath that caused it, as in process (``control.loop.run_policy``).  Free
+        running, a step is ``chunk_s`` (commands apply at its end).
+        """
         s = self.settings
+        if s.publish_mode == "samples" and s.breath_sync and s.real_time_factor == 0.0:
+            return Cut(chunk_s=BREATH_STEP_MAX_S, sample_rate_hz=s.publish_rate_hz,
+                       max_breaths=1)
         if s.publish_mode == "breaths":
             rate = s.publish_rate_hz if s.breath_waveforms else 0.0
             return Cut(chunk_s=BREATH_STEP_MAX_S, sample_rate_hz=rate, max_breaths=1)
