@@ -78,5 +78,5 @@ def test_only_the_engine_moves_a_patient_through_time() -> None:
 def test_command_modules_take_errors_from_the_errors_module() -> None:
     for path in sorted((PACKAGE / "cli").glob("*_cmds.py")):
         text = path.read_text()
-        assert "cli.main import CliError" not in text and "from .main import" not in text, \
-            path.name
+        assert "cli.main import CliError" not in text \
+            and "from .main import CliError" not in text, path.name

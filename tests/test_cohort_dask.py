@@ -31,9 +31,10 @@ from preterm_lung_sim.cohort.engine import RunStats, run_cohort
 from preterm_lung_sim.cohort.report import write_report
 from preterm_lung_sim.cohort.sampling import design
 from preterm_lung_sim.cohort.spec import CohortSpec, load_cohort
+from preterm_lung_sim.interface.scenario import Scenario
 from preterm_lung_sim.model import breath_loop as bl
-from preterm_lung_sim.model.patient import Patient
 from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
+from preterm_lung_sim.runner.engine import run_batch, run_scenario
 
 distributed = pytest.importorskip("distributed")
 
@@ -163,12 +164,12 @@ def test_cohort_row_equals_direct_simulate_run(two_arm: tuple[CohortSpec, Path, 
     # A CPAP row against a direct Patient of Table 5 s13 with the same sampled values:
     # identical TTF (or both censored) and CPAP from the first breath run at 5 cmH2O.
     cp = rows[rows["arm"] == "cpap"].iloc[0]
-    patient = Patient(scenario_params(
-        TABLE5["s13"], overrides={n: float(cp[n]) for n in spec.parameter_names}))
-    metrics = patient.run(0.5)
-    assert (patient.failure_time_s is None) == bool(cp["censored"])
-    if patient.failure_time_s is not None:
-        assert patient.failure_time_s == cp["ttf_s"]
+    outcome, metrics = run_batch(Scenario("s13", scenario_params(
+        TABLE5["s13"], overrides={n: float(cp[n]) for n in spec.parameter_names})),
+        max_hours=0.5)
+    assert (outcome.ttf_s is None) == bool(cp["censored"])
+    if outcome.ttf_s is not None:
+        assert outcome.ttf_s == cp["ttf_s"]
     assert len(metrics) == cp["breaths"]
     on = np.nonzero(metrics[:, bl.M_PAO] == 5.0)[0]
     if len(on):
@@ -333,13 +334,12 @@ def test_killed_worker_loses_no_rows(client: Any, tmp_path: Path) -> None:
     assert f":{victim_pid}" not in " ".join(client.run(lambda: f":{os.getpid()}").values())
     # The rerun batches give the same patients as a direct run would: spot-check one.
     row = rows.iloc[-1]
-    patient = Patient(scenario_params(TABLE5["s3"], overrides={
-        n: float(row[n]) for n in spec.parameter_names}))
-    patient.run(1.0)
+    outcome = run_scenario(Scenario("s3", scenario_params(TABLE5["s3"], overrides={
+        n: float(row[n]) for n in spec.parameter_names})), max_hours=1.0)
     if row["failed"]:
-        assert patient.failure_time_s == row["ttf_s"]
+        assert outcome.ttf_s == row["ttf_s"]
     else:
-        assert patient.failure_time_s is None
+        assert outcome.ttf_s is None
 
 
 def test_existing_scheduler_and_worker_processes(client: Any, tmp_path: Path) -> None:

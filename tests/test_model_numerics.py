@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from preterm_lung_sim.interface.scenario import Scenario
 from preterm_lung_sim.model import breath_loop as bl
 from preterm_lung_sim.model.params import PatientParams
 from preterm_lung_sim.model.patient import Patient
 from preterm_lung_sim.model.scenarios import TABLE5, preset_params, scenario_params
+from preterm_lung_sim.runner.engine import run_scenario
 
 
 def tighter(p: PatientParams, factor: float = 100.0) -> PatientParams:
@@ -26,11 +28,10 @@ def test_breath_metrics_agree_with_100x_tighter_tolerance(preset: str) -> None:
 
 def test_time_to_failure_agrees_with_100x_tighter_tolerance() -> None:
     params = scenario_params(TABLE5["s3"], "constant")
-    default, tight = Patient(params), Patient(tighter(params))
-    default.run(5.0)
-    tight.run(5.0)
+    default = run_scenario(Scenario("s3", params), max_hours=5.0)
+    tight = run_scenario(Scenario("s3 tight", tighter(params)), max_hours=5.0)
     assert default.failed and tight.failed
-    assert default.failure_time_s == pytest.approx(tight.failure_time_s, rel=5e-3)
+    assert default.ttf_s == pytest.approx(tight.ttf_s, rel=5e-3)
 
 
 def test_chunked_advance_equals_one_long_run() -> None:

@@ -93,7 +93,10 @@ def reference_runs() -> dict[str, np.ndarray]:
     keep("c1", pat, pat.advance(400.0, 2.0, stop_on_failure=True))
     keep("c2", pat, pat.advance(3.0, 0.1, stop_on_failure=False))
     pat.reset()
-    keep("c3", pat, pat.run(0.01, chunk_breaths=7))
+    parts = []  # what the removed Patient.run(0.01, chunk_breaths=7) did, inline
+    while not pat.failed and pat.t_s < 36.0 - 1e-6:
+        parts.append(pat.run_breaths(7, True, 36.0))
+    keep("c3", pat, np.concatenate(parts))
 
     # Braking preset, rate variable, over a long chunk (large absolute times).
     pat = Patient(params_from_mapping({"breathing.rate_mode": "variable"},

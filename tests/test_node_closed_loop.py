@@ -14,7 +14,7 @@ delays on 2 loaded cores: 0.05-1.0 s at r = 100, 0.3-2 s at r = 0).  Hence:
   (it holds after each breath until the controller's ``breath_ack``), as fast
   as possible: the TTF must be within 2% of the in-process run of the same
   Table 5 cell with the built-in trigger
-  (``Patient(scenario_params(TABLE5[s], 'constant')).run(...)``, what the
+  (``runner.engine.run_batch(load_scenario(s))``, what the
   batch CLI does) -- and in practice is identical;
 * ``test_free_running_loop_matches_core``: no lockstep, r = 0: the TTF must
   equal (0.1%) an in-process run with CPAP applied at the simulated time the
@@ -37,11 +37,12 @@ rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 
 from preterm_lung_msgs.msg import BreathMetrics  # noqa: E402
+from preterm_lung_sim.interface.scenario import Event, Scenario, load_scenario  # noqa: E402
 from preterm_lung_sim.model import breath_loop as bl  # noqa: E402
 from preterm_lung_sim.model.params import PatientParams, to_flat_dict  # noqa: E402
-from preterm_lung_sim.model.patient import Patient  # noqa: E402
 from preterm_lung_sim.model.scenarios import TABLE5, scenario_params  # noqa: E402
 from preterm_lung_sim.nodes import _qos  # noqa: E402
+from preterm_lung_sim.runner.engine import run_batch, run_scenario  # noqa: E402
 
 START_TIMEOUT = 90.0
 CPAP = 5.0
@@ -49,11 +50,10 @@ CPAP = 5.0
 
 def reference(name: str) -> tuple[float, float]:
     """In-process TTF (s) and CPAP onset (s) of the Table 5 cell (built-in trigger)."""
-    patient = Patient(scenario_params(TABLE5[name], "constant"))
-    metrics = patient.run(max_hours=30.0)
-    assert patient.failed, f"{name} did not fail in 30 h"
+    outcome, metrics = run_batch(load_scenario(name), max_hours=30.0)
+    assert outcome.failed, f"{name} did not fail in 30 h"
     on = metrics[metrics[:, bl.M_PAO] > 0.0]
-    return float(patient.failure_time_s or 0.0), float(on[0, bl.M_START])
+    return float(outcome.ttf_s or 0.0), float(on[0, bl.M_START])
 
 
 def node_params(name: str) -> PatientParams:
@@ -148,12 +148,10 @@ def test_free_running_loop_matches_core(ros_env: dict[str, str], tmp_path: Path)
     name = "s11"
     ref_ttf, _ = reference(name)
     run = run_loop(ros_env, tmp_path, name, rtf=0.0, lockstep=False)
-    replay = Patient(node_params(name))
-    replay.run_breaths(100_000, stop_on_failure=True, max_time_s=run.applied_s)
-    replay.set_airway_opening_pressure(CPAP)
-    replay.run(max_hours=30.0)
+    replay = run_scenario(Scenario(name, node_params(name), events=(
+        Event(run.applied_s, "cpap_pressure_cmh2o", CPAP),)), max_hours=30.0)
     assert replay.failed
-    replay_ttf = float(replay.failure_time_s or 0.0)
+    replay_ttf = float(replay.ttf_s or 0.0)
     delay = run.applied_s - trigger_end(run, name)
     print(f"{name} free-running r=0: TTF {run.ttf_s:.1f} s; in-process with CPAP at the "
           f"same {run.applied_s:.2f} s: {replay_ttf:.1f} s; Table 5 cell in-process "

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from preterm_lung_sim.interface.scenario import Event, Scenario, load_scenario
-from preterm_lung_sim.runner.engine import run_batch
 from preterm_lung_sim.model.breath_loop import METRIC_NAMES
 from preterm_lung_sim.model.params import ParameterError
+from preterm_lung_sim.runner.engine import run_batch
 from preterm_lung_sim.runner.runner import ERROR, OK, WARN, PatientRunner, Settings
 
 TTF = METRIC_NAMES.index("start_time_s")

@@ -8,6 +8,7 @@ prints it as ``preterm-lung COMMAND: error: ...`` and returns 2, no traceback.
 from __future__ import annotations
 
 from preterm_lung_sim.cohort.errors import CohortError
+from preterm_lung_sim.fitting.errors import FitError
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.model.patient import SolverError
 from preterm_lung_sim.recording.bag_reader import BagError
@@ -20,18 +21,9 @@ class CliError(Exception):
 
 #: Exception types reported as one line (exit 2).
 USER_ERRORS: tuple[type[BaseException], ...] = (
-    CliError, ParameterError, SolverError, BagError, RecordingError, CohortError)
+    CliError, ParameterError, SolverError, BagError, RecordingError, CohortError, FitError)
 
 
 def user_errors() -> tuple[type[BaseException], ...]:
-    """:data:`USER_ERRORS` plus the errors of packages that define their own."""
-    return USER_ERRORS + tuple(_EXTRA)
-
-
-#: Further one-line error types registered by command modules (e.g. a fit's FitError).
-_EXTRA: list[type[BaseException]] = []
-
-
-def register(*errors: type[BaseException]) -> None:
-    """Report these exception types as one line too (called by a command module)."""
-    _EXTRA.extend(e for e in errors if e not in _EXTRA)
+    """:data:`USER_ERRORS` (a function: the node executables share it)."""
+    return USER_ERRORS

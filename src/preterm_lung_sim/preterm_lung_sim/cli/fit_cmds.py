@@ -21,21 +21,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from preterm_lung_sim.fitting.errors import FitError
-
-try:
-    from .errors import CliError, register
-except ImportError:  # before cli/errors.py existed
-    from .main import CliError  # type: ignore[no-redef]
-
-    register = None  # type: ignore[assignment]
+from .errors import CliError
 
 #: The paper's four infants (Table 3), the candidate priors of ``--prior auto``.
 TABLE3_PRESETS = ("high_cw", "high_cw_braking", "low_cw", "low_cw_braking")
-
-if register is not None:
-    register(FitError)
-
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Register ``fit``."""
@@ -83,13 +72,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    try:
-        return _run(args)
-    except FitError as exc:
-        raise CliError(str(exc)) from None
-
-
-def _run(args: argparse.Namespace) -> int:
+    """``fit``: a FitError (bad recording or fit) is one line, exit 2 (cli/errors.py)."""
     from preterm_lung_sim.fitting import data as fd
     from preterm_lung_sim.fitting.fit import fit_recording
     from preterm_lung_sim.fitting.report import write_report

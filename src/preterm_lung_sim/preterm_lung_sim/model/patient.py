@@ -9,7 +9,7 @@ can change between any two calls, i.e. at any instant mid-breath.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -266,20 +266,6 @@ class Patient:
                             samples, metrics, stop_on_failure)
         self._check_status()
         return metrics[:n_b]
-
-    def run(self, max_hours: float, chunk_breaths: int = 5000,
-            progress: Callable[[float], None] | None = None) -> np.ndarray:
-        """Run until failure or ``max_hours``; return every breath's metrics."""
-        max_time = max_hours * 3600.0
-        parts = []
-        while not self.failed and self.t_s < max_time - 1e-6:
-            t_before = self.t_s
-            parts.append(self.run_breaths(chunk_breaths, True, max_time))
-            if progress is not None:
-                progress(self.t_s)
-            if self.t_s <= t_before:  # cannot happen; never spin
-                raise SolverError(f"no progress at t = {self.t_s:.6f} s")
-        return np.concatenate(parts) if parts else np.empty((0, bl.N_MET))
 
     def _check_status(self) -> None:
         status = int(self._get("status"))

@@ -134,6 +134,7 @@ class SampleEncoder:
         ns = np.rint(t_s * 1e9).astype(np.int64)  # = round(t * 1e9) of publish()
         dtype, starts = cdr.row_dtype_cached(tuple((k, t) for k, _, t in self.records))
         rows = np.zeros(len(samples), dtype=dtype)
+        assert self.writer is not None, "records are built only when recording"
         first: dict[str, int] = {}
         for key, topic, msgtype in self.records:
             channel_id, first[key] = self.writer.channel(topic)

@@ -30,7 +30,7 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 
 from preterm_lung_msgs.msg import BreathMetrics
 from preterm_lung_sim.control.policies import POLICIES, make_policy
-from preterm_lung_sim.control.protocol import PolicyParameterError
+from preterm_lung_sim.control.protocol import PolicyParameterError, as_command
 
 from .lockstep import LockstepController, run_controller
 
@@ -60,9 +60,10 @@ class PolicyController(LockstepController):
         breath = {"f_rec_ei": msg.f_rec_ei, "duration_s": msg.duration_s,
                   "apnea": msg.apnea, "breath_index": msg.breath_index,
                   "eelv_ml": msg.eelv_ml, "failed": msg.failed}
-        value = self.policy.decide(breath)
-        if value is None:
+        command = as_command(self.policy.decide(breath))
+        if command is None or command.cpap_cmh2o is None:
             return
+        value = command.cpap_cmh2o
         self.publish_cpap(value)
         if self.policy_name != "pi" or self.commands_sent == 1:
             t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
