@@ -96,7 +96,7 @@ def test_missing_and_directory_inputs(ros_env: dict[str, str], tmp_path: Path) -
     line = one_error_line(run_cli(ros_env, "steady-state", missing), "steady-state")
     assert line.endswith(f"cannot read '{missing}': no such file")
     line = one_error_line(run_cli(ros_env, "simulate", missing), "simulate")
-    assert line.endswith(f"no such scenario file: '{missing}'")
+    assert line.endswith(f"cannot read '{missing}': no such file")  # one resolver, one message
     line = one_error_line(run_cli(ros_env, "simulate", tmp_path), "simulate")
     assert f"scenario '{tmp_path}' is a directory" in line
     line = one_error_line(run_cli(ros_env, "steady-state", tmp_path), "steady-state")

@@ -34,7 +34,7 @@ from preterm_lung_sim.nodes._startup import scenario_label  # noqa: E402
 # --------------------------------------------------------------- "not a number"
 def test_text_for_a_number_is_not_a_number() -> None:
     with pytest.raises(ParameterError, match=r"^parameter 'real_time_factor' = 'abc' is not a "
-                                             r"number \(allowed \[0, 1e\+06\]\)$"):
+                                             r"number; must be a number in \[0, 1e\+06\]$"):
         NodeParameters.from_values({"real_time_factor": "abc"})
     params = NodeParameters.from_values({})
     with pytest.raises(ParameterError, match="'chunk_s' = 'fast' is not a number"):

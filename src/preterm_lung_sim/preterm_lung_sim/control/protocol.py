@@ -45,6 +45,7 @@ from typing import Any, Protocol, runtime_checkable
 import yaml
 
 from preterm_lung_sim.model.patient import COMMAND_RANGES
+from preterm_lung_sim.model.ranges import ParameterError, Range
 
 CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, _ = COMMAND_RANGES["cpap_pressure"]
 LARYNX_MIN, LARYNX_MAX, _ = COMMAND_RANGES["larynx_resistance"]
@@ -56,13 +57,12 @@ class PolicyParameterError(ValueError):
 
 
 def check_range(name: str, value: Any, lo: float, hi: float, open_lo: bool = False) -> float:
-    """A finite number in [lo, hi] (or (lo, hi]); else PolicyParameterError naming it."""
-    ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
-          and math.isfinite(value) and lo <= value <= hi and not (open_lo and value == lo))
-    if not ok:
-        raise PolicyParameterError(f"parameter '{name}' = {value!r} is outside the allowed "
-                                   f"range {'(' if open_lo else '['}{lo:g}, {hi:g}]")
-    return float(value)
+    """A finite number in [lo, hi] (or (lo, hi]) by the model's one range type
+    (:class:`~preterm_lung_sim.model.ranges.Range`); else PolicyParameterError naming it."""
+    try:
+        return float(Range(lo, hi, low_open=open_lo).check(f"parameter '{name}'", value))
+    except ParameterError as exc:
+        raise PolicyParameterError(str(exc)) from None
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ from typing import Any
 
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.model.patient import SAMPLE_COLUMNS
-from preterm_lung_sim.model.ranges import CPAP_PRESSURE, LARYNX_RESISTANCE
+from preterm_lung_sim.model.ranges import CPAP_PRESSURE, LARYNX_RESISTANCE, Range
 
 # ----------------------------------------------------------------------- QoS
 
@@ -189,38 +189,35 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
     start_only: bool = False
 
+    @property
+    def range(self) -> Range:
+        """The allowed values as the model's one range type."""
+        if self.type == "double":
+            return Range(self.low, self.high, low_open=self.low_open)
+        if self.type == "choice":
+            return Range.choice(*self.choices)
+        if self.type == "bool":
+            return Range.boolean()
+        return Range(kind="choice")  # text: checked below
+
     def allowed(self) -> str:
         """The allowed values as text: ``[0, 1e+06]``, ``(0, 1]``, ``one of a, b``."""
-        if self.type == "double":
-            return f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}]"
-        if self.type == "choice":
-            return "one of " + ", ".join(self.choices)
-        if self.type == "bool":
-            return "true or false"
-        return "text"
+        return "text" if self.type == "string" else self.range.describe()
 
     def check(self, value: Any) -> Any:
-        """Validate and coerce ``value``; ParameterError naming the parameter otherwise."""
-        if self.type == "bool":
-            if not isinstance(value, bool):
-                raise ParameterError(f"parameter '{self.name}' = {value!r}: must be true or false")
+        """Validate and coerce ``value``; ParameterError naming the parameter otherwise.
+
+        A double also accepts an integer and a numeric string (``2e6``, see above).
+        """
+        name = f"parameter '{self.name}'"
+        if self.type in ("string", "choice") and not isinstance(value, str):
+            raise ParameterError(f"{name} = {value!r}: must be text")
+        if self.type == "string":
             return value
-        if self.type in ("string", "choice"):
-            if not isinstance(value, str):
-                raise ParameterError(f"parameter '{self.name}' = {value!r}: must be text")
-            if self.type == "choice" and value not in self.choices:
-                raise ParameterError(f"parameter '{self.name}' = {value!r}: must be "
-                                     f"{self.allowed()}")
-            return value
-        number = to_number(value)
-        ok = number is not None and math.isfinite(number)
-        if ok and number is not None:
-            ok = (number > self.low if self.low_open else number >= self.low) \
-                and number <= self.high
-        if not ok or number is None:
-            raise ParameterError(f"parameter '{self.name}' = {value!r} is outside the allowed "
-                                 f"range {self.allowed()}")
-        return number
+        if self.type == "double":
+            number = to_number(value)
+            return self.range.check(name, value if number is None else number)
+        return self.range.check(name, value)
 
 
 def to_number(value: Any) -> float | None:

@@ -37,7 +37,6 @@ it, and goes on.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,14 +52,18 @@ from preterm_lung_sim.model.params import (
     read_yaml,
 )
 from preterm_lung_sim.model.patient import check_command
+from preterm_lung_sim.model.ranges import APNEA_DURATION, Range
 
 from .contract import PATIENT_PARAM_BY_NAME, is_standard
 
 EVENT_KINDS = ("apnea_s", "set", "larynx_resistance_cmh2o_s_l", "cpap_pressure_cmh2o")
-MAX_APNEA_S = 600.0
 DEFAULT_HORIZON_H = 60.0
 #: Longest horizon a scenario, a suite or a cohort arm may ask for (simulated hours).
 MAX_HORIZON_H = 1000.0
+#: A scenario's ``horizon_h`` (0: none, as the node parameter).
+HORIZON = Range(0.0, MAX_HORIZON_H, unit="h")
+#: An event's ``at_s``: within the longest horizon.
+EVENT_TIME = Range(0.0, MAX_HORIZON_H * 3600.0, unit="s")
 _BASE_KEYS = ("preset", "scenario", "table5")
 _SPECIAL = frozenset({*_BASE_KEYS, "variant", "parameters", "horizon_h", "events", "name",
                       "description"})
@@ -105,13 +108,6 @@ class Scenario:
     description: str = ""
 
 
-def _number(where: str, value: Any, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or not lo <= value <= hi:
-        raise ParameterError(f"{where} = {value!r} is outside the allowed range [{lo:g}, {hi:g}]")
-    return float(value)
-
-
 def parse_events(raw: Any, source: str) -> tuple[Event, ...]:
     """Validate an ``events`` list; errors name the entry."""
     if raw is None:
@@ -129,10 +125,10 @@ def parse_events(raw: Any, source: str) -> tuple[Event, ...]:
             raise ParameterError(f"{where}: expected exactly one of {', '.join(EVENT_KINDS)} "
                                  f"besides 'at_s' (got {', '.join(map(str, kinds)) or 'none'})")
         kind = kinds[0]
-        at_s = _number(f"{where}.at_s", entry["at_s"], 0.0, MAX_HORIZON_H * 3600.0)
+        at_s = EVENT_TIME.check(f"{where}.at_s", entry["at_s"])
         value = entry[kind]
         if kind == "apnea_s":
-            value = _number(f"{where}.apnea_s", value, 1e-3, MAX_APNEA_S)
+            value = APNEA_DURATION.check(f"{where}.apnea_s", value)
         elif kind == "set":
             if not isinstance(value, dict) or not value:
                 raise ParameterError(f"{where}.set: expected a mapping of model parameters")
@@ -247,7 +243,7 @@ def _from_mapping(mapping: dict[str, Any], source: str, overrides: Mapping[str, 
     model.update(dict(overrides or {}))
     horizon_s = base.horizon_s
     if flat_top.get("horizon_h") is not None:  # 0 = none (as the node parameter)
-        horizon_h = _number(f"{source}: horizon_h", flat_top["horizon_h"], 0.0, MAX_HORIZON_H)
+        horizon_h = HORIZON.check(f"{source}: horizon_h", flat_top["horizon_h"])
         horizon_s = horizon_h * 3600.0 if horizon_h > 0.0 else horizon_s
     events = base.events + parse_events(flat_top.get("events"), source)
     name = str(flat_top.get("name") or (stem if stem != "scenario" else base.name))

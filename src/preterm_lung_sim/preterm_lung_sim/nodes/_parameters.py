@@ -59,11 +59,8 @@ def _node_descriptor(spec: c.ParamSpec) -> ParameterDescriptor:
 
 
 def check_node_value(spec: c.ParamSpec, value: Any) -> Any:
-    """A node parameter value checked by the contract; a non-number for a double is
-    reported as such (not as "outside the allowed range")."""
-    if spec.type == "double" and c.to_number(value) is None:
-        raise ParameterError(f"parameter '{spec.name}' = {value!r} is not a number "
-                             f"(allowed {spec.allowed()})")
+    """A node parameter value checked by the contract (its one range type: a non-number
+    for a double is reported as "not a number", not as "outside the allowed range")."""
     return spec.check(value)
 
 

@@ -33,7 +33,6 @@ and the key (:class:`SuiteError`).
 from __future__ import annotations
 
 import json
-import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -49,6 +48,7 @@ from preterm_lung_sim.model.params import (
     check_value,
     flatten,
 )
+from preterm_lung_sim.model.ranges import Range
 from preterm_lung_sim.model.scenarios import TABLE5, VARIANTS, config_dir
 
 SCENARIO_KEYS = frozenset({"name", "preset", "table5", "variant", "parameters", "horizon_h",
@@ -57,6 +57,10 @@ SUITE_KEYS = frozenset({"name", "description", "scenarios"})
 EVENT_ACTIONS = ("apnea_s", "set", "larynx_resistance_cmh2o_s_l")
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 NO_TRIGGER = {"interventions.cpap_trigger_f_rec": 0.0}
+#: A suite scenario's horizon: required, more than 0 (a scenario file's 0 means "none").
+SUITE_HORIZON = Range(0.0, MAX_HORIZON_H, low_open=True, unit="h")
+#: The F_rec,EI level a reference threshold controller reacts to (0 would never fire).
+TRIGGER = Range(0.0, 1.0, low_open=True)
 
 
 class SuiteError(ValueError):
@@ -202,14 +206,11 @@ def parse_suite(document: Any, source: str, default_name: str = "suite") -> Suit
     return Suite(name, str(document.get("description", "")), tuple(scenarios), source)
 
 
-def _number(where: str, key: str, value: Any, lo: float, hi: float,
-            open_lo: bool = False) -> float:
-    ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
-          and math.isfinite(value) and lo <= value <= hi and not (open_lo and value == lo))
-    if not ok:
-        raise SuiteError(f"{where}: {key} = {value!r} must be a number in "
-                         f"{'(' if open_lo else '['}{lo:g}, {hi:g}]")
-    return float(value)
+def _number(where: str, key: str, value: Any, allowed: Range) -> float:
+    try:
+        return float(allowed.check(f"{where}: {key}", value))
+    except ParameterError as exc:
+        raise SuiteError(str(exc)) from None
 
 
 def _overrides(where: str, key: str, value: Any) -> dict[str, Any]:
@@ -275,8 +276,7 @@ def parse_scenario(entry: Any, where: str) -> TrialScenario:
     if "horizon_h" not in entry:
         raise SuiteError(f"{where}: horizon_h is required (simulated hours, (0, "
                          f"{MAX_HORIZON_H:g}])")
-    horizon_s = _number(where, "horizon_h", entry["horizon_h"], 0.0, MAX_HORIZON_H,
-                        open_lo=True) * 3600.0
+    horizon_s = _number(where, "horizon_h", entry["horizon_h"], SUITE_HORIZON) * 3600.0
     events_in = entry.get("events") or []
     if not isinstance(events_in, list):
         raise SuiteError(f"{where}: events must be a list")
@@ -292,7 +292,7 @@ def parse_scenario(entry: Any, where: str) -> TrialScenario:
     if table5 is not None and TABLE5[table5].cpap_trigger_f_rec and "trigger_frec" not in ctrl:
         ctrl["trigger_frec"] = TABLE5[table5].cpap_trigger_f_rec
     trigger = _number(where, "trigger_frec", entry.get("trigger_frec", default_trigger),
-                      0.0, 1.0, open_lo=True)
+                      TRIGGER)
     scenario = TrialScenario(name, preset, table5, variant, parameters, horizon_s, events,
                              ctrl, trigger, str(entry.get("description", "")))
     try:
