@@ -26,6 +26,7 @@ from preterm_lung_sim.model.ranges import (
 )
 from preterm_lung_sim.trial.suite import SuiteError, parse_event
 
+
 def _accepts(fn, value) -> bool:
     try:
         fn(value)

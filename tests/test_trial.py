@@ -41,14 +41,16 @@ def _one(**entry: object) -> dict[str, object]:
 
 
 @pytest.mark.parametrize(("entry", "message"), [
-    ({"horizon_h": -1}, "scenario 1 ('a'): horizon_h = -1 h is outside the allowed range (0, 1000]"),
+    ({"horizon_h": -1},
+     "scenario 1 ('a'): horizon_h = -1 h is outside the allowed range (0, 1000]"),
     ({"preset": "nope"}, "preset = 'nope' must be one of"),
     ({"table5": "s3"}, "give exactly one of preset or table5"),
     ({"colour": 1}, "unknown key(s) colour"),
     ({"variant": "fast"}, "variant = 'fast' must be one of constant, variable, variable_apnea"),
     ({"parameters": {"chest_wall.d_w_cmh2o": -1.0}},
      "parameters: parameter 'chest_wall.d_w_cmh2o' = -1.0 is outside the allowed range"),
-    ({"events": [{"at_s": 10, "apnea_s": 0}]}, "event 1.apnea_s = 0 s is outside the allowed range (0, 600]"),
+    ({"events": [{"at_s": 10, "apnea_s": 0}]},
+     "event 1.apnea_s = 0 s is outside the allowed range (0, 600]"),
     ({"events": [{"at_s": 10, "snore": 1}]}, "expected exactly one of apnea_s, set, "
                                                "larynx_resistance_cmh2o_s_l, cpap_pressure_cmh2o"),
     ({"events": [{"at_s": 10, "cpap_pressure_cmh2o": 5}]}, "controller under test sets CPAP"),
