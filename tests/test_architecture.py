@@ -80,3 +80,53 @@ def test_command_modules_take_errors_from_the_errors_module() -> None:
         text = path.read_text()
         assert "cli.main import CliError" not in text \
             and "from .main import CliError" not in text, path.name
+
+
+#: Where an import may sit inside a function (docs/architecture.md, "Imports"): the
+#: measured start-up cost of a heavy library that only one command or function needs ...
+LAZY_LIBRARIES = frozenset({
+    "rclpy", "matplotlib", "statsmodels", "distributed", "dask", "SALib", "foxglove",
+    "websockets", "pyarrow", "pandas", "scipy", "numba", "playwright", "launch", "launch_ros",
+    "diagnostic_msgs", "std_srvs", "std_msgs", "preterm_lung_msgs", "rosgraph_msgs",
+    "builtin_interfaces", "mcap_ros2", "bokeh", "ctypes"})
+#: ... the command modules (``preterm-lung --help`` would load rclpy, Dask, pandas and
+#: pyarrow: 3.5 s instead of 2.2 s, measured), and three import cycles, each named.
+LAZY_MODULES = {
+    "cli/": "start-up of every command",
+    "model/ranges.py": "params imports ranges (Range); all_ranges() reads params",
+    "control/protocol.py": "policies subclass protocol.Policy; make_policy reads policies",
+}
+
+
+def _function_imports(path: Path) -> list[tuple[int, str, bool]]:
+    """(line, top module, inside try/TYPE_CHECKING) of every import inside a function."""
+    found: list[tuple[int, str, bool]] = []
+
+    def walk(node: ast.AST, in_function: bool, guarded: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            fn = in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef))
+            guard = guarded or isinstance(child, ast.Try) or (
+                isinstance(child, ast.If) and isinstance(child.test, ast.Name)
+                and child.test.id == "TYPE_CHECKING")
+            if in_function and isinstance(child, (ast.Import, ast.ImportFrom)):
+                if isinstance(child, ast.Import):
+                    top = child.names[0].name.split(".")[0]
+                else:
+                    top = "." if child.level else (child.module or "").split(".")[0]
+                found.append((child.lineno, top, guarded))
+            walk(child, fn, guard)
+
+    walk(ast.parse(path.read_text()), False, False)
+    return found
+
+
+def test_imports_sit_at_module_top_unless_a_reason_is_written() -> None:
+    offenders = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE).as_posix()
+        if any(rel.startswith(k) for k in LAZY_MODULES):
+            continue
+        for line, top, guarded in _function_imports(path):
+            if not guarded and top not in LAZY_LIBRARIES:
+                offenders.append(f"{rel}:{line} ({top})")
+    assert offenders == []

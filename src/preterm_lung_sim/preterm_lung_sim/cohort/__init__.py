@@ -12,26 +12,7 @@ node and the CLI (``preterm_lung_sim.model``).
 * :mod:`results` -- the output directory; :mod:`summary`, :mod:`report` --
   survival with censoring, quantiles, Sobol indices, plots, report.md.
 
-``run_cohort`` and ``write_report`` are imported lazily (they need dask and
-matplotlib); ``load_cohort`` only needs the model.
+Import from the submodules (``cohort.engine.run_cohort``,
+``cohort.spec.load_cohort``): the package itself imports nothing, so loading a
+cohort file does not load Dask.
 """
-
-from __future__ import annotations
-
-from typing import Any
-
-from .spec import CohortSpec, load_cohort
-
-__all__ = ["CohortSpec", "load_cohort", "run_cohort", "write_report"]
-
-
-def __getattr__(name: str) -> Any:
-    if name == "run_cohort":
-        from .engine import run_cohort
-
-        return run_cohort
-    if name == "write_report":
-        from .report import write_report
-
-        return write_report
-    raise AttributeError(name)

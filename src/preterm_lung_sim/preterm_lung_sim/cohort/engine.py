@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from distributed.diagnostics.plugin import WorkerPlugin
+from tqdm import tqdm
 
 from preterm_lung_sim.model.params import ParameterError
 
@@ -212,7 +213,6 @@ def _submit_all(client: Any, batches: Iterator[Any], spec: Any, out: Path,
     trial (:mod:`preterm_lung_sim.trial.population`) passes its own.
     """
     from distributed import as_completed
-    from tqdm import tqdm
 
     names = spec.parameter_names
     queue = batches

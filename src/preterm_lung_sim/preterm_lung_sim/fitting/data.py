@@ -32,6 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
+from preterm_lung_sim.recording.analysis import stamps_s, topic_columns
+from preterm_lung_sim.recording.bag_reader import BagError, open_bag
+
 from .errors import FitError
 
 #: Fewest samples per breath a fitted channel needs.
@@ -174,7 +177,6 @@ def _split_topic(spec: str) -> tuple[str, str]:
 
 
 def _bag_channel(bag: object, spec: str, name: str) -> Channel | None:
-    from preterm_lung_sim.recording.analysis import stamps_s, topic_columns
 
     topic, fieldname = _split_topic(spec)
     topics = bag.topics  # type: ignore[attr-defined]
@@ -195,7 +197,6 @@ def _bag_channel(bag: object, spec: str, name: str) -> Channel | None:
 def read_bag(path: str | Path, pressure: str | None = None, flow: str | None = None,
              pes: str | None = None) -> Recording:
     """Channels of a rosbag2 MCAP (directory or ``.mcap``)."""
-    from preterm_lung_sim.recording.bag_reader import BagError, open_bag
 
     try:
         bag = open_bag(path)

@@ -30,13 +30,13 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from preterm_lung_sim.model.params import PatientParams, to_flat_dict
+from preterm_lung_sim.model.params import PatientParams, params_from_mapping, to_flat_dict
 from preterm_lung_sim.model.patient import SolverError
 
 from . import identifiability as ident
 from .data import Prepared
 from .errors import FitError
-from .model import FitModel, fit_base, noise_sigma
+from .model import _COL, FitModel, fit_base, noise_sigma
 from .parameters import (
     CANDIDATES,
     FORCED,
@@ -161,7 +161,6 @@ def _phase_search(model: FitModel, period_s: float) -> float:
     probe = FitModel(d, model.base, [], model.sigma, fixed={OFFSET: 0.0})
     # the model run covers the recording shifted by up to 2 T
     rows = probe.simulate(model.base, 2.0 * period_s)
-    from .model import _COL
 
     t_m, f_m = rows[:, 0], rows[:, _COL["flow_ml_s"]]
     span = min(d.t_s[-1], 10.0 * period_s)
@@ -196,7 +195,6 @@ def _rho(r: np.ndarray) -> float:
 def _prefit(data: Prepared, prior: PatientParams, sigma: dict[str, float]
             ) -> tuple[PatientParams, dict[str, Any], dict[str, float], float, int]:
     """Steps 1-2 for one prior: (fit base, its flat dict, pre-fit values, cost, simulations)."""
-    from preterm_lung_sim.model.params import params_from_mapping
 
     base = fit_base(prior, data)
     period = data.period_s
@@ -229,7 +227,6 @@ def fit_recording(data: Prepared, prior: PatientParams | dict[str, PatientParams
     ``prior`` may be several named priors (e.g. the four Table 3 infants): each is
     pre-fitted (A_mus, rate, offset free) and the one with the lowest cost is used.
     """
-    from preterm_lung_sim.model.params import params_from_mapping
 
     start = time.perf_counter()
     say = progress or (lambda _msg: None)
@@ -384,7 +381,6 @@ def _identify(data: Prepared, base: PatientParams, point: dict[str, Any],
               sigma: dict[str, float], candidates: tuple[str, ...], period: float,
               gamma_max: float) -> _Here:
     """Sensitivities of every candidate at ``point`` and the selected subset."""
-    from preterm_lung_sim.model.params import params_from_mapping
 
     flat = to_flat_dict(base)
     here = params_from_mapping({n: point[n] for n in candidates}, base)

@@ -25,6 +25,8 @@ a scenario event).
 
 from __future__ import annotations
 
+import base64
+import io
 import math
 import sys
 from collections.abc import Callable
@@ -34,7 +36,9 @@ from typing import Any
 
 import numpy as np
 import yaml
+from tqdm import tqdm
 
+from preterm_lung_sim.cohort.summary import kaplan_meier, survival_quantile
 from preterm_lung_sim.interface.scenario import Event, Scenario
 from preterm_lung_sim.model.params import (
     ParameterError,
@@ -137,7 +141,6 @@ def forecast(res: FitResult, pols: list[Policy], n: int = 50, seed: int = 1,
              max_hours: float = 12.0, uncertainty: str = "with-prior",
              progress: bool = True) -> dict[str, Any]:
     """Run the sampled infants under every policy; Kaplan-Meier TTF per policy."""
-    from preterm_lung_sim.cohort.summary import kaplan_meier, survival_quantile
 
     if uncertainty not in ("with-prior", "jacobian"):
         raise FitError(f"--uncertainty {uncertainty!r}: must be with-prior or jacobian")
@@ -188,8 +191,6 @@ def _hours(t_s: float | None) -> float | None:
 
 def plot_survival(summary: dict[str, Any], path: str | Path | None = None) -> str:
     """Kaplan-Meier curves per policy; PNG written to ``path`` and returned as a data URI."""
-    import base64
-    import io
 
     import matplotlib
 
@@ -217,7 +218,6 @@ def plot_survival(summary: dict[str, Any], path: str | Path | None = None) -> st
 
 
 def _bar(total: int, enabled: bool) -> Callable[..., None]:
-    from tqdm import tqdm
 
     bar = tqdm(total=total, desc="forecast", unit="run", file=sys.stderr,
                disable=not (enabled and sys.stderr.isatty()), leave=False)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from preterm_lung_sim.model.params import PatientParams, to_flat_dict
+from preterm_lung_sim.model.ranges import all_ranges
 
 #: Candidate parameters, in a fixed order (the report's and the Jacobian's columns).
 CANDIDATES: tuple[str, ...] = (
@@ -84,7 +85,6 @@ _UNITS = (("_cmh2o_s2_l2", "cmH2O s^2/L^2"), ("_cmh2o_s2_l", "cmH2O s^2/L"),
 
 def declared_range(name: str) -> tuple[float, float]:
     """(low, high) the model accepts for ``name`` (``model.ranges.all_ranges()``)."""
-    from preterm_lung_sim.model.ranges import all_ranges
 
     rng = all_ranges()[name]
     return float(rng.low), float(rng.high)

@@ -29,6 +29,7 @@ from .view import (
     clean,
     columns,
     frec_alarm,
+    layout,
     thin,
 )
 
@@ -166,7 +167,6 @@ class BagSource:
         self._summary = view.summary()
 
     def hello(self) -> dict[str, Any]:
-        from .view import layout
 
         return {"mode": "bag", "beds": [], "layout": layout(), "bag": self._summary}
 

@@ -18,6 +18,8 @@ from typing import Any
 
 from preterm_lung_sim.recording.definitions import schema_text
 
+from .view import NUMERIC_LABELS, WAVE_LABELS, WINDOW_S, resolve, unit_of
+
 TIME_BROADCAST_S = 0.05  # wall seconds between server time broadcasts
 
 
@@ -87,7 +89,6 @@ def patient_layout(namespace: str = "/") -> str:
     """
     import foxglove.layouts as fl
 
-    from .view import NUMERIC_LABELS, WAVE_LABELS, WINDOW_S, resolve, unit_of
 
     state, breath = resolve(namespace, "state"), resolve(namespace, "breath")
 

@@ -34,7 +34,7 @@ from preterm_lung_msgs.msg import BreathMetrics, BreathWaveform, RespiratoryStat
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.nodes import _qos
 from preterm_lung_sim.recording import cdr
-from preterm_lung_sim.recording.ros_types import leading_stamp_ns
+from preterm_lung_sim.recording.ros_types import leading_stamp_ns, message_class
 
 from .foxglove_relay import FoxgloveRelay
 from .server import Log
@@ -61,8 +61,6 @@ _STATE_DTYPE = cdr.body_dtype(cdr.layout(c.RESPIRATORY_STATE))
 def _msg_class(msgtype: str) -> Any:
     cls = _TYPES.get(msgtype)
     if cls is None:
-        from preterm_lung_sim.recording.ros_types import message_class
-
         cls = _TYPES[msgtype] = message_class(msgtype)
     return cls
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 import threading
 from collections.abc import Callable, Collection
@@ -9,6 +10,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import rclpy
+import yaml
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.signals import SignalHandlerOptions
 
@@ -66,7 +68,6 @@ def create_node(factory: Callable[[], N], tag: str,
 
 def _matches(pattern: str, fq_name: str) -> bool:
     """rcl's node-name pattern match in parameter files (``/**``, ``/*/patient``, ``patient``)."""
-    import re
 
     pat = pattern if pattern.startswith("/") else "/" + pattern
     regex = re.escape(pat).replace(r"/\*\*", "(/.*)?").replace(r"\*\*", ".*")
@@ -85,7 +86,6 @@ class ParameterFile:
 
 def parameter_files(args: list[str], fq_name: str) -> list[ParameterFile]:
     """The readable ``--params-file`` files of ``args`` as seen by node ``fq_name``."""
-    import yaml
 
     files = [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--params-file"]
     out = []

@@ -17,12 +17,14 @@ conditions and predict that condition's cells.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from scipy.optimize import brentq, minimize
 
 from preterm_lung_sim.model.params import ParameterError, PatientParams, check_value
@@ -278,7 +280,6 @@ def _gauss_newton(residuals: Callable[[Sequence[float]], list[float]], x: list[f
     The step (0.05 in log, 5%) is large enough that breath-quantised TTFs
     (a change of one breath in ~1000) do not look flat.
     """
-    import numpy as np
 
     r = np.array(residuals(x))
     for _ in range(iterations):
@@ -454,9 +455,7 @@ def _interpolated_fold_fit(
     the zero of their mean, as :func:`fit`). None if the optimum leaves the
     grid's range (then the caller refits by simulation).
     """
-    import itertools
 
-    import numpy as np
 
     centre = dict(start or {})
     missing = [n for n in free if n not in centre]

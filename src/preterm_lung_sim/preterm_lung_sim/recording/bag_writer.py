@@ -34,7 +34,7 @@ import yaml
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap_ros2._dynamic import serialize_dynamic
 
-from .definitions import normalize_type, schema_text
+from .definitions import TOPIC_TYPES, normalize_type, schema_text
 from .mcap_writer import McapFileWriter
 from .qos import default_qos, dump_profiles, parse_profiles
 
@@ -324,8 +324,6 @@ class BagWriter:
         """Topic info, auto-registering well-known patient topics."""
         info = self._topics.get(topic)
         if info is None:
-            from .definitions import TOPIC_TYPES
-
             if topic not in TOPIC_TYPES:
                 raise RecordingError(f"topic {topic} was not registered with add_topic()")
             self.add_topic(topic, TOPIC_TYPES[topic])

@@ -25,7 +25,9 @@ from array import array
 from collections import defaultdict
 from typing import BinaryIO
 
+import lz4.frame
 import numpy as np
+import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -57,13 +59,9 @@ COMPRESSIONS = ("zstd", "lz4", "")
 def _compressor(compression: str, level: int | None):
     """A ``bytes -> bytes`` compression function for the chunk payloads."""
     if compression == "zstd":
-        import zstandard
-
         ctx = zstandard.ZstdCompressor(level=3 if level is None else level)
         return ctx.compress
     if compression == "lz4":
-        import lz4.frame
-
         return lz4.frame.compress
     if compression == "":
         return bytes

@@ -25,7 +25,9 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any
 
+from .bag_reader import BagError, open_bag
 from .definitions import CLOCK
+from .ros_types import dict_to_profile, message_class, subscription_qos
 
 if TYPE_CHECKING:  # the reader needs the mcap packages: imported where used
     from .bag_reader import Gap
@@ -88,7 +90,6 @@ def run_from_arguments(
     :class:`ReplayArgumentError` / :class:`BagError`; ``ImportError`` if rclpy
     is missing.
     """
-    from .bag_reader import open_bag
 
     check_arguments(args)
     open_bag(args.bag)  # a bad bag is a one-line error before ROS starts
@@ -130,7 +131,6 @@ class _Replayer:
     """Publishers for one bag plus the timing loop."""
 
     def __init__(self, node: Any, bag: Any, topics: Iterable[str] | None) -> None:
-        from .ros_types import dict_to_profile, message_class
 
         self.node, self.bag = node, bag
         wanted = set(topics) if topics else None
@@ -152,7 +152,6 @@ class _Replayer:
         self._last_clock_ns: int | None = None
 
     def _clock_publisher(self) -> Any:
-        from .ros_types import message_class, subscription_qos
 
         return self.node.create_publisher(
             message_class(CLOCK), "/clock", subscription_qos("/clock")
@@ -293,7 +292,6 @@ def replay(
     Raises :class:`BagError` for unusable bags or topics not in the bag,
     ``ValueError`` for a rate that is not finite and > 0.
     """
-    from .bag_reader import BagError, open_bag
 
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError("rate must be a finite number > 0")

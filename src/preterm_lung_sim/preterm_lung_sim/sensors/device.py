@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 
 from preterm_lung_sim.interface.contract import ParamSpec
+from preterm_lung_sim.model.params import ParameterError
 
 #: The device observation of one breath (DeviceBreath.msg fields after the header).
 DEVICE_FIELDS = (
@@ -108,7 +109,6 @@ class SensorConfig:
     @staticmethod
     def make(overrides: dict[str, Any] | None = None) -> SensorConfig:
         """Defaults with ``overrides`` (ParameterError, one line, for a bad name or value)."""
-        from preterm_lung_sim.model.params import ParameterError
 
         given = dict(overrides or {})
         unknown = sorted(set(given) - set(SENSOR_PARAM_BY_NAME))

@@ -40,7 +40,9 @@ from pathlib import Path
 from typing import IO, Any
 
 from preterm_lung_sim.interface.scenario import load_scenario
+from preterm_lung_sim.nodes import _qos
 from preterm_lung_sim.runner.engine import run_scenario
+from preterm_lung_sim.trial import demo_trial
 
 PACKAGE = "preterm_lung_sim"
 PROGRESS_PERIOD_S = 2.0
@@ -136,7 +138,6 @@ class Monitor:
         from rclpy.executors import SingleThreadedExecutor
 
         from preterm_lung_msgs.msg import BreathMetrics
-        from preterm_lung_sim.nodes import _qos
 
         self.progress = Progress()
         self.ctx = rclpy.Context()
@@ -366,7 +367,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def run_trial_demo(out_dir: Path) -> bool:
     """Part 2: ``preterm-lung trial`` of the reference controllers on the smoke suite."""
-    from preterm_lung_sim.trial import demo_trial
 
     print("\n=== controller trial: pi_controller vs none / fixed / threshold, smoke suite ===")
     print("demo: preterm-lung trial --ros-run preterm_lung_sim pi_controller --suite smoke "

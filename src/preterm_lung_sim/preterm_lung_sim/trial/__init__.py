@@ -14,6 +14,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .bed import PACKAGE, ControllerSpec, package_executable
+from .runner import TrialOptions, run_trial
+from .suite import load_suite
+
 
 def demo_trial(out_dir: str | Path, base_domain_id: int = 170, progress: bool = True) -> Path:
     """The reference controllers on the ``smoke`` suite; returns the path of report.html.
@@ -22,9 +26,6 @@ def demo_trial(out_dir: str | Path, base_domain_id: int = 170, progress: bool = 
     paper), compared with ``none``, ``fixed`` and ``threshold`` (the paper's
     rule), in lockstep.  ``out_dir`` is replaced if it holds a previous trial.
     """
-    from .bed import PACKAGE, ControllerSpec, package_executable
-    from .runner import TrialOptions, run_trial
-    from .suite import load_suite
 
     exe = package_executable(PACKAGE, "pi_controller")
     opts = TrialOptions(suite=load_suite("smoke"), controller=ControllerSpec("pi", (str(exe),)),

@@ -49,6 +49,8 @@ from typing import Any
 
 import yaml
 
+from preterm_lung_sim.nodes import _qos
+
 from .suite import TrialScenario
 
 PACKAGE = "preterm_lung_sim"
@@ -177,7 +179,6 @@ class Monitor:
         from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import SetBool
 
-        from preterm_lung_sim.nodes import _qos
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id,

@@ -28,10 +28,13 @@ log-rank and Cox and works with it.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import numpy as np
 import pandas as pd
+
+from preterm_lung_sim.cohort.summary import paired_comparison
 
 Z95 = 1.959963984540054
 SECONDARY = ("pressure_time_product_cmh2o_h", "time_above_8_cmh2o_s", "cpap_start_s",
@@ -114,7 +117,6 @@ def rmst(time_h: np.ndarray, failed: np.ndarray, tau_h: float) -> dict[str, floa
 
 def compare(ref: pd.DataFrame, arm: pd.DataFrame) -> dict[str, Any]:
     """Log-rank and Cox hazard ratio of ``arm`` against ``ref`` (ok rows, hours)."""
-    import warnings
 
     from statsmodels.duration.hazard_regression import PHReg
     from statsmodels.duration.survfunc import survdiff
@@ -151,7 +153,6 @@ def compare(ref: pd.DataFrame, arm: pd.DataFrame) -> dict[str, Any]:
 
 def paired(ref: pd.DataFrame, arm: pd.DataFrame, horizon_s: float) -> dict[str, Any]:
     """Per-infant comparison (same sample index): order counts, TTF ratio, difference."""
-    from preterm_lung_sim.cohort.summary import paired_comparison
 
     out: dict[str, Any] = dict(paired_comparison(ref, arm))
     a = ref.set_index("sample_index")

@@ -31,6 +31,7 @@ import json
 import math
 import os
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -39,9 +40,26 @@ from typing import Any
 
 import numpy as np
 
+from preterm_lung_sim.cohort import engine, results
 from preterm_lung_sim.cohort.sampling import design
 from preterm_lung_sim.cohort.spec import CohortSpec
-from preterm_lung_sim.model.params import ParameterError, PatientParams, params_from_mapping
+from preterm_lung_sim.control.loop import run_policy
+from preterm_lung_sim.control.protocol import load_controller, observations_of
+from preterm_lung_sim.interface.scenario import Scenario
+from preterm_lung_sim.model.params import (
+    ParameterError,
+    PatientParams,
+    flatten,
+    params_from_mapping,
+)
+from preterm_lung_sim.model.patient import SolverError
+from preterm_lung_sim.model.scenarios import TABLE5
+from preterm_lung_sim.sensors import SensorConfig
+
+from .bed import PACKAGE, Bed, BedConfig, ControllerSpec, package_executable
+from .runner import _score
+from .score import cpap_trace
+from .suite import TrialScenario
 
 TRIGGER_OFF = {"interventions.cpap_trigger_f_rec": 0.0}
 STATUSES = ("ok", "invalid", "solver_error", "controller_error", "fault", "error")
@@ -159,8 +177,6 @@ def make_population(cohort: CohortSpec, arms: list[ArmSpec], horizon_h: float | 
                     sensor: dict[str, Any] | None = None, beds: BedSettings | None = None,
                     ) -> PopulationSpec:
     """Check the cohort (one base arm) and the arms; ParameterError (one line) otherwise."""
-    from preterm_lung_sim.control.protocol import load_controller, observations_of
-    from preterm_lung_sim.sensors import SensorConfig
 
     if len(cohort.arms) != 1:
         raise ParameterError(f"{cohort.source}: a trial population needs exactly one base arm "
@@ -205,10 +221,7 @@ class BedSettings:
 
 def ros_scenario(arm: Any, sampled: dict[str, float], horizon_s: float, name: str) -> Any:
     """A sampled infant as the patient node's scenario (trial.suite.TrialScenario)."""
-    from preterm_lung_sim.model.params import flatten
-    from preterm_lung_sim.model.scenarios import TABLE5
 
-    from .suite import TrialScenario
 
     table5 = arm.scenario if arm.scenario in TABLE5 else None
     if table5 is None and arm.preset is None:
@@ -238,10 +251,7 @@ def run_ros_infant(arm: ArmSpec, base_arm: Any, sampled: dict[str, float], horiz
                    seed: int, sample: int, settings: BedSettings,
                    sensor: tuple[tuple[str, Any], ...] = ()) -> dict[str, Any]:
     """One infant as a ROS bed (patient + the arm's controller [+ sensor node]), scored."""
-    import threading
 
-    from .bed import PACKAGE, Bed, BedConfig, ControllerSpec, package_executable
-    from .runner import _score
 
     nan = math.nan
     row: dict[str, Any] = {k: nan for k in ROW_COLUMNS}
@@ -308,7 +318,6 @@ def _one_line(exc: BaseException) -> str:
 def pressure_endpoints(cpap: list[tuple[float, float]], initial: float, span_s: float,
                        ) -> dict[str, float]:
     """CPAP trace endpoints over [0, span_s] (trial.score's piecewise-constant trace)."""
-    from .score import cpap_trace
 
     times, values = cpap_trace(cpap, initial, span_s)
     widths, levels = np.diff(times), values[:-1]
@@ -325,9 +334,6 @@ def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: 
                seed: int, sensor: Any, name: str, events: tuple[Any, ...] = ()
                ) -> dict[str, Any]:
     """One infant under one controller: the outcome columns of its row."""
-    from preterm_lung_sim.control.loop import run_policy
-    from preterm_lung_sim.interface.scenario import Scenario
-    from preterm_lung_sim.model.patient import SolverError
 
     nan = math.nan
     row: dict[str, Any] = {k: nan for k in ROW_COLUMNS}
@@ -365,8 +371,6 @@ def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: 
 
 def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
     """Every infant of ``batch`` (rows as columns, sampled parameters included)."""
-    from preterm_lung_sim.control.protocol import load_controller
-    from preterm_lung_sim.sensors import SensorConfig
 
     worker = f"{socket.gethostname()}:{os.getpid()}"
     columns: dict[str, list[Any]] = {k: [] for k in ROW_COLUMNS}
@@ -432,7 +436,6 @@ def run_population(spec: PopulationSpec, out: str | Path, *, client: Any = None,
                    on_batch: Callable[[Any], None] | None = None) -> Any:
     """Run (or resume) a population trial into ``out`` (cohort engine, Parquet parts);
     returns the cohort engine's RunStats."""
-    from preterm_lung_sim.cohort import engine, results
 
     out = Path(out)
     if any(a.ros for a in spec.arms) and spec.beds is None:

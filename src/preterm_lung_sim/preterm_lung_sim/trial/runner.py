@@ -25,6 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
+from preterm_lung_sim.runner.engine import CPAP, LARYNX, Engine
+
 from .bed import (
     PACKAGE,
     Bed,
@@ -35,6 +39,7 @@ from .bed import (
     TrialError,
     package_executable,
 )
+from .report import write_reports
 from .score import BedData, read_bag, score_bed, series, time_gained
 from .suite import Suite, TrialScenario
 
@@ -164,8 +169,6 @@ class _Progress:
         self.lock = threading.Lock()
         self.done: dict[int, float] = {}
         if enabled:
-            from tqdm import tqdm
-
             self.bar = tqdm(total=round(total_s / 3600.0, 3), unit="sim h", desc="trial",
                             bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} sim h "
                                        "[{elapsed}<{remaining}] {postfix}")
@@ -190,7 +193,6 @@ class _Progress:
 
 def _initial_commands(scenario: TrialScenario) -> tuple[float, float]:
     """P_ao (cmH2O) and expiratory R_u,m (cmH2O s/L) the patient starts with."""
-    from preterm_lung_sim.runner.engine import CPAP, LARYNX, Engine
 
     commands = Engine(scenario.resolved()).commands
     return commands[CPAP], commands[LARYNX]
@@ -230,7 +232,6 @@ def _score(result: BedResult, scenario: TrialScenario, config: BedConfig | None 
 
 def run_trial(opts: TrialOptions) -> TrialResult:
     """Run the trial and write scorecard.json, report.md and report.html."""
-    from .report import write_reports
 
     controllers, aliases = controllers_for(opts)
     patient_exe = package_executable(PACKAGE, "patient_node")

@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from preterm_lung_sim.recording.bag_reader import open_bag
+
 COMMAND_TOPICS = ("/cpap_pressure", "/larynx_resistance")
 BASELINE_BREATHS = 60
 HIGH_CPAP_CMH2O = 8.0
@@ -69,7 +71,6 @@ def read_bag(path: Path, prefix: str = "") -> BedData:
     ``prefix``: the patient's topics were remapped under it (device realism:
     ``/_device``); the patient's own, noise-free values are scored.
     """
-    from preterm_lung_sim.recording.bag_reader import open_bag
 
     bag = open_bag(path)
     canonical = {f"{prefix}{t}": t for t in ("/breath", *COMMAND_TOPICS)}

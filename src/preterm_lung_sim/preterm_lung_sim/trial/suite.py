@@ -35,7 +35,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -140,7 +140,6 @@ class Suite:
         if max_horizon_h is None:
             return self
         cap = max_horizon_h * 3600.0
-        from dataclasses import replace
 
         return Suite(self.name, self.description,
                      tuple(replace(s, horizon_s=min(s.horizon_s, cap)) for s in self.scenarios),
