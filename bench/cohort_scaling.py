@@ -6,7 +6,7 @@ of ``config/cohorts/high_cw_variability.yaml`` (arm ``no_cpap`` = Table 5 s3,
 high C_w, to failure):
 
 1. **baseline**: the same patients run serially in this process with
-   :func:`runner.run_patient` (no Dask, no Parquet);
+   :func:`worker.run_patient` (no Dask, no Parquet);
 2. **1 worker / 2 workers**: a LocalCluster with that many single-threaded
    worker processes (started and warmed up before the clock starts), the same
    patients through :func:`engine.run_cohort` (batches, Parquet parts);
@@ -42,9 +42,9 @@ import yaml
 
 from preterm_lung_sim.cohort import results
 from preterm_lung_sim.cohort.engine import open_client, run_cohort
-from preterm_lung_sim.cohort.runner import run_patient
 from preterm_lung_sim.cohort.sampling import design
 from preterm_lung_sim.cohort.spec import CohortSpec, spec_from_mapping
+from preterm_lung_sim.cohort.worker import run_patient
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLE = REPO / "config" / "cohorts" / "high_cw_variability.yaml"

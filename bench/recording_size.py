@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from preterm_lung_sim.cohort.runner import warm_up
+from preterm_lung_sim.cohort.worker import warm_up
 from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
 from preterm_lung_sim.recording.analysis import analyze_bag
 from preterm_lung_sim.recording.batch import record_run

@@ -17,7 +17,7 @@ import pytest
 import yaml
 from conftest import REPO
 
-from preterm_lung_sim.cohort import runner
+from preterm_lung_sim.cohort import worker as runner
 from preterm_lung_sim.cohort.distributions import Distribution
 from preterm_lung_sim.cohort.sampling import design, unit_design
 from preterm_lung_sim.cohort.spec import load_cohort, spec_from_mapping

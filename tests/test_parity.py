@@ -173,8 +173,8 @@ def test_node_over_dds(mode: str, scenario_file: Path, reference, ros_env: dict[
 def test_cohort_row_and_exported_patient(scenario_file: Path, ros_env: dict[str, str],
                                          tmp_path: Path) -> None:
     from preterm_lung_sim.cohort.engine import plan_batches
-    from preterm_lung_sim.cohort.runner import run_batch as run_cohort_batch
     from preterm_lung_sim.cohort.spec import spec_from_mapping
+    from preterm_lung_sim.cohort.worker import run_batch as run_cohort_batch
 
     spec_map = {"cohort": {"name": "parity", "patients": 3, "seed": 7, "sampler": "lhs",
                            "max_hours": 1.0},

@@ -85,7 +85,7 @@ def test_reference_controllers_and_deterministic_rerun(ros_env: dict[str, str],
     html = (tmp_path / "a" / "report.html").read_text()
     assert "data:image/png;base64," in html and "none" in html
     # the same trial again: identical scorecard apart from the wall-clock section
-    from preterm_lung_sim.trial.runner import deterministic_part
+    from preterm_lung_sim.trial.suite_run import deterministic_part
 
     run2, card2 = trial(ros_env, tmp_path / "b", [*args, "--references", "none,fixed,pi"], 194,
                         span=4)

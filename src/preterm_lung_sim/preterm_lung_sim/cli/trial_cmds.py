@@ -165,12 +165,12 @@ def options_from_args(args: argparse.Namespace) -> Any:
     """TrialOptions from parsed arguments (raises CliError / SuiteError / TrialError)."""
     from preterm_lung_sim.cli.errors import CliError
     from preterm_lung_sim.trial.bed import BedConfig, ControllerSpec, package_executable
-    from preterm_lung_sim.trial.runner import TrialOptions
     from preterm_lung_sim.trial.suite import load_suite
+    from preterm_lung_sim.trial.suite_run import TrialOptions
 
     _check(args)
     suite = load_suite(args.suite).select(args.scenarios).capped(args.max_horizon_h)
-    from preterm_lung_sim.trial.runner import REFERENCES
+    from preterm_lung_sim.trial.suite_run import REFERENCES
 
     if args.ros_run:
         exe = package_executable(*args.ros_run)
@@ -220,8 +220,8 @@ def cmd_trial(args: argparse.Namespace) -> int:
     from preterm_lung_sim.cli.errors import CliError
     from preterm_lung_sim.control.protocol import PolicyParameterError
     from preterm_lung_sim.trial.bed import TrialError
-    from preterm_lung_sim.trial.runner import run_trial
     from preterm_lung_sim.trial.suite import SuiteError
+    from preterm_lung_sim.trial.suite_run import run_trial
 
     if args.cohort is not None or args.policy is not None:
         return cmd_population(args)

@@ -6,7 +6,7 @@ node and the CLI (``preterm_lung_sim.model``).
 * :mod:`spec` -- cohort files (ROS 2 parameter-file style), validated at load;
 * :mod:`distributions`, :mod:`sampling` -- bounded distributions, Sobol /
   Latin hypercube (scipy.stats.qmc) and Saltelli (SALib) designs;
-* :mod:`runner` -- one batch of patients on a worker (rows, never exceptions);
+* :mod:`worker` -- one batch of patients on a worker (rows, never exceptions);
 * :mod:`engine` -- Dask LocalCluster or an existing scheduler, batches,
   Parquet parts as batches finish, resume;
 * :mod:`results` -- the output directory; :mod:`summary`, :mod:`report` --

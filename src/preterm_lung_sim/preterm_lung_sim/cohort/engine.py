@@ -5,7 +5,7 @@
   and workers on 127.0.0.1 only, no dashboard unless asked for.
 * ``scheduler="tcp://host:8786"``: connect to a running cluster instead
   (every worker needs the project installed: it imports
-  ``preterm_lung_sim.cohort.runner``).
+  ``preterm_lung_sim.cohort.worker``).
 * Tasks are batches of patients (:func:`plan_batches`) so the scheduling
   overhead stays far below simulation time; at most a few batches per worker
   thread are in flight, so a million-patient cohort never sits in the
@@ -41,9 +41,9 @@ from preterm_lung_sim.model.params import ParameterError
 
 from . import results
 from .errors import CohortError
-from .runner import Batch, run_batch, warm_up
 from .sampling import design
 from .spec import CohortSpec
+from .worker import Batch, run_batch, warm_up
 
 #: Upper bound of patients per task (one task stays seconds long even for slow arms).
 MAX_BATCH = 32

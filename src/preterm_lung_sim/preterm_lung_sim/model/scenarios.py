@@ -23,7 +23,7 @@ VARIANTS = ("constant", "variable", "variable_apnea")
 
 
 @dataclass(frozen=True)
-class Scenario:
+class Table5Row:
     """One row of Table 5."""
 
     number: int
@@ -48,23 +48,23 @@ class Scenario:
         return ", ".join(parts)
 
 
-TABLE5: dict[str, Scenario] = {
+TABLE5: dict[str, Table5Row] = {
     s.name: s
     for s in (
-        Scenario(1, "low_cw", False, 0.0, (2.49, 2.53, 2.51)),
-        Scenario(2, "low_cw", True, 0.0, (2.25, 2.28, 2.26)),
-        Scenario(3, "high_cw", False, 0.0, (0.30, 0.32, 0.30)),
-        Scenario(4, "high_cw", True, 0.0, (0.27, 0.29, 0.27)),
-        Scenario(5, "low_cw_braking", False, 0.0, (24.7, 24.7, 24.5)),
-        Scenario(6, "low_cw_braking", True, 0.0, (22.2, 22.2, 21.9)),
-        Scenario(7, "high_cw_braking", False, 0.0, (18.5, 18.4, 17.3)),
-        Scenario(8, "high_cw_braking", True, 0.0, (16.6, 16.5, 15.0)),
-        Scenario(9, "low_cw", False, 0.9, (2.56, 2.61, 2.60)),
-        Scenario(10, "low_cw", True, 0.9, (2.32, 2.36, 2.34)),
-        Scenario(11, "high_cw", False, 0.9, (0.83, 0.79, 0.76)),
-        Scenario(12, "high_cw", True, 0.9, (0.83, 0.80, 0.77)),
-        Scenario(13, "high_cw", False, 0.95, (2.94, 2.50, 2.46)),
-        Scenario(14, "high_cw", False, 0.97, (8.57, 6.89, 6.83)),
+        Table5Row(1, "low_cw", False, 0.0, (2.49, 2.53, 2.51)),
+        Table5Row(2, "low_cw", True, 0.0, (2.25, 2.28, 2.26)),
+        Table5Row(3, "high_cw", False, 0.0, (0.30, 0.32, 0.30)),
+        Table5Row(4, "high_cw", True, 0.0, (0.27, 0.29, 0.27)),
+        Table5Row(5, "low_cw_braking", False, 0.0, (24.7, 24.7, 24.5)),
+        Table5Row(6, "low_cw_braking", True, 0.0, (22.2, 22.2, 21.9)),
+        Table5Row(7, "high_cw_braking", False, 0.0, (18.5, 18.4, 17.3)),
+        Table5Row(8, "high_cw_braking", True, 0.0, (16.6, 16.5, 15.0)),
+        Table5Row(9, "low_cw", False, 0.9, (2.56, 2.61, 2.60)),
+        Table5Row(10, "low_cw", True, 0.9, (2.32, 2.36, 2.34)),
+        Table5Row(11, "high_cw", False, 0.9, (0.83, 0.79, 0.76)),
+        Table5Row(12, "high_cw", True, 0.9, (0.83, 0.80, 0.77)),
+        Table5Row(13, "high_cw", False, 0.95, (2.94, 2.50, 2.46)),
+        Table5Row(14, "high_cw", False, 0.97, (8.57, 6.89, 6.83)),
     )
 }
 
@@ -119,7 +119,7 @@ def variant_overrides(variant: str) -> dict[str, Any]:
 
 
 def scenario_params(
-    scenario: Scenario, variant: str = "constant", overrides: dict[str, Any] | None = None
+    scenario: Table5Row, variant: str = "constant", overrides: dict[str, Any] | None = None
 ) -> PatientParams:
     """Full parameters of one Table 5 cell, optionally with extra overrides."""
     base = preset_params(scenario.preset)
@@ -134,7 +134,7 @@ def scenario_params(
     return params_from_mapping(overrides, params) if overrides else params
 
 
-def resolve(name: str) -> tuple[str, Scenario | None]:
+def resolve(name: str) -> tuple[str, Table5Row | None]:
     """'s3' / 'S3' / '3' -> Table 5 row; anything else is taken as a path."""
     key = name.lower()
     if key.isdigit():

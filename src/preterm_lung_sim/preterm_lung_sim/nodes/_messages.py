@@ -17,7 +17,7 @@ from preterm_lung_msgs.msg import BreathMetrics, BreathWaveform
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.model.breath_loop import METRIC_NAMES
 from preterm_lung_sim.recording import cdr
-from preterm_lung_sim.runner.runner import ERROR, OK, WARN, DiagnosticReport
+from preterm_lung_sim.runner.paced import ERROR, OK, WARN, DiagnosticReport
 
 LEVELS = {OK: DiagnosticStatus.OK, WARN: DiagnosticStatus.WARN, ERROR: DiagnosticStatus.ERROR}
 COLUMN = {name: i for i, name in enumerate(("t_s", "breath_index", *c.STATE_FIELDS))}

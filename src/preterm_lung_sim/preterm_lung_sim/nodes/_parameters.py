@@ -30,7 +30,7 @@ from preterm_lung_sim.model.params import (
     params_from_mapping,
     to_flat_dict,
 )
-from preterm_lung_sim.runner.runner import Settings
+from preterm_lung_sim.runner.paced import Settings
 
 _DEFAULT_PARAMS = PatientParams()
 

@@ -1,7 +1,7 @@
 """``patient`` node: the virtual preterm infant as a ROS 2 node (the rclpy adapter).
 
 What the patient does over time (pacing, lockstep, commands, events, reset,
-pause, diagnostics) is :class:`~preterm_lung_sim.runner.runner.PatientRunner`;
+pause, diagnostics) is :class:`~preterm_lung_sim.runner.paced.PatientRunner`;
 its topics, QoS and parameters are :mod:`preterm_lung_sim.interface.contract`
 (docs/ros.md lists them).  This module only declares parameters
 (on-set validates, post-set applies), owns the publishers, subscriptions
@@ -41,7 +41,7 @@ from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.recording.bag_writer import RecordingError
 from preterm_lung_sim.recording.node_recorder import NodeRecorder
-from preterm_lung_sim.runner.runner import OK, WARN, DiagnosticReport, PatientRunner
+from preterm_lung_sim.runner.paced import OK, WARN, DiagnosticReport, PatientRunner
 
 from . import _messages as m
 from . import _qos
@@ -233,7 +233,7 @@ class PatientNode(Node):
         arr = m.diagnostic_array(report, self.get_fully_qualified_name())
         self._emit(self._pubs["/diagnostics"], arr, report.sim_time_s)
 
-    def command(self, name: str, value: float, t_s: float) -> None:
+    def applied(self, name: str, value: float, t_s: float) -> None:
         if self.recorder is not None:
             self._record(self.resolve_topic_name(name), t_s,
                          serialize_message(Float64(data=value)))

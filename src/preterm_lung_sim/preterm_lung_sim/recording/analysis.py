@@ -73,7 +73,7 @@ def stamp_s(msg: Any, fallback_ns: int) -> float:
 
 
 @dataclass
-class Event:
+class RecordedChange:
     """A CPAP or larynx-resistance change."""
 
     time_s: float
@@ -93,7 +93,7 @@ class AnalysisResult:
     truncated: bool
     source: str  # "breath", "state" or "none"
     series: dict[str, np.ndarray]
-    events: list[Event]
+    events: list[RecordedChange]
     ttf_hours: float | None
     simulated_hours: float
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
@@ -264,7 +264,7 @@ class _StateBreaths:
 
     def __init__(self) -> None:
         self.rows: list[dict[str, float]] = []
-        self.events: list[Event] = []
+        self.events: list[RecordedChange] = []
         self._cur: dict[str, float] | None = None
         self._p_ao: float | None = None
         self._after_gap = False
@@ -280,7 +280,7 @@ class _StateBreaths:
         p_ao = cols["p_ao_cmh2o"]
         prev = np.concatenate(([self._p_ao if self._p_ao is not None else p_ao[0]], p_ao[:-1]))
         for i in np.flatnonzero(np.abs(p_ao - prev) > 1e-6).tolist():
-            self.events.append(Event(float(t[i]), "cpap", float(p_ao[i]), float(prev[i])))
+            self.events.append(RecordedChange(float(t[i]), "cpap", float(p_ao[i]), float(prev[i])))
         self._p_ao = float(p_ao[-1])
         cuts = np.flatnonzero(np.diff(index) != 0) + 1
         bounds = [0, *cuts.tolist(), len(index)]
@@ -418,21 +418,21 @@ def _breath_rows(log_ns: np.ndarray, cols: dict[str, np.ndarray]) -> dict[str, n
     return out
 
 
-def _command_events(samples: list[tuple[float, str, float]]) -> list[Event]:
+def _command_events(samples: list[tuple[float, str, float]]) -> list[RecordedChange]:
     """Events from command messages; repeated identical values are not events."""
-    events: list[Event] = []
+    events: list[RecordedChange] = []
     last: dict[str, float] = {}
     for t, kind, value in sorted(samples, key=lambda s: s[0]):
         if kind in last and last[kind] == value:
             continue
-        events.append(Event(t, kind, value, last.get(kind)))
+        events.append(RecordedChange(t, kind, value, last.get(kind)))
         last[kind] = value
     return events
 
 
-def _series_events(series: dict[str, np.ndarray]) -> list[Event]:
+def _series_events(series: dict[str, np.ndarray]) -> list[RecordedChange]:
     """Events from changes of p_ao / larynx resistance across breaths."""
-    events: list[Event] = []
+    events: list[RecordedChange] = []
     times = series.get("t_end_s", np.empty(0))
     for name, kind in _SERIES_EVENT_FIELDS.items():
         values = series.get(name)
@@ -440,7 +440,8 @@ def _series_events(series: dict[str, np.ndarray]) -> list[Event]:
             continue
         changed = np.nonzero(np.abs(np.diff(values)) > 1e-9)[0] + 1
         events += [
-            Event(float(times[i]), kind, float(values[i]), float(values[i - 1])) for i in changed
+            RecordedChange(float(times[i]), kind, float(values[i]), float(values[i - 1]))
+            for i in changed
         ]
     return sorted(events, key=lambda e: e.time_s)
 

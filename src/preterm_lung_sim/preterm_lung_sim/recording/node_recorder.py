@@ -15,7 +15,7 @@ from typing import Any, Protocol
 
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.interface.scenario import Scenario
-from preterm_lung_sim.runner.runner import PatientRunner, Settings
+from preterm_lung_sim.runner.paced import PatientRunner, Settings
 
 from .bag_writer import BagWriter, RecordingError
 from .batch import run_metadata

@@ -2,7 +2,7 @@
 
 * :mod:`.suite` -- suites of scenarios (YAML; built-in ``smoke``, ``table5``), validated at load;
 * :mod:`.bed` -- one bed: patient + controller processes in their own ROS_DOMAIN_ID;
-* :mod:`.runner` -- beds in parallel, Ctrl-C handling, the scorecard;
+* :mod:`.suite_run` -- beds in parallel, Ctrl-C handling, the scorecard;
 * :mod:`.score` -- scores from a bed's MCAP recording (no ROS);
 * :mod:`.report` -- scorecard.json, report.md, self-contained report.html;
 * :mod:`.policies` -- the reference controllers' logic (no ROS).
@@ -15,8 +15,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from .bed import PACKAGE, ControllerSpec, package_executable
-from .runner import TrialOptions, run_trial
 from .suite import load_suite
+from .suite_run import TrialOptions, run_trial
 
 
 def demo_trial(out_dir: str | Path, base_domain_id: int = 170, progress: bool = True) -> Path:

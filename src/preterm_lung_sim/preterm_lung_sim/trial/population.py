@@ -57,9 +57,9 @@ from preterm_lung_sim.model.scenarios import TABLE5
 from preterm_lung_sim.sensors import SensorConfig
 
 from .bed import PACKAGE, Bed, BedConfig, ControllerSpec, package_executable
-from .runner import _score
 from .score import cpap_trace
 from .suite import TrialScenario
+from .suite_run import _score
 
 TRIGGER_OFF = {"interventions.cpap_trigger_f_rec": 0.0}
 STATUSES = ("ok", "invalid", "solver_error", "controller_error", "fault", "error")

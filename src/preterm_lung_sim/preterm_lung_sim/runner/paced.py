@@ -66,7 +66,7 @@ class Sink(Protocol):
     def diagnostics(self, report: DiagnosticReport) -> None:
         """The status, on events and at 1 Hz wall."""
 
-    def command(self, name: str, value: float, t_s: float) -> None:
+    def applied(self, name: str, value: float, t_s: float) -> None:
         """A command was applied (the node records it)."""
 
     def log(self, level: int, message: str) -> None:
@@ -123,7 +123,7 @@ class _LoopEvents(NullSink):
     def applied(self, change: Change, engine: Engine) -> None:
         runner = self.runner
         if change.topic in runner.commands and change.source != "model":
-            runner.sink.command(change.topic, float(change.value),
+            runner.sink.applied(change.topic, float(change.value),
                                 engine.offset_s + change.time_s)
         if change.topic in runner.commands and change.value != change.old:
             runner.sink.log(OK, f"{change.topic} = {change.value:g} from t = "
@@ -607,6 +607,6 @@ class _BufferingSink:
         self._out = out
 
     def __getattr__(self, name: str) -> Any:
-        if name in ("samples", "breaths", "clock", "diagnostics", "command"):
+        if name in ("samples", "breaths", "clock", "diagnostics", "applied"):
             return lambda *args: self._out.append((name, args))
         return getattr(self._inner, name)

@@ -9,7 +9,7 @@ from preterm_lung_sim.interface.scenario import Event, Scenario, load_scenario
 from preterm_lung_sim.model.breath_loop import METRIC_NAMES
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.runner.engine import run_batch
-from preterm_lung_sim.runner.runner import ERROR, OK, WARN, PatientRunner, Settings
+from preterm_lung_sim.runner.paced import ERROR, OK, WARN, PatientRunner, Settings
 
 TTF = METRIC_NAMES.index("start_time_s")
 P_AO = METRIC_NAMES.index("p_ao_cmh2o")
@@ -45,7 +45,7 @@ class ListSink:
     def diagnostics(self, report):
         self.reports.append(report)
 
-    def command(self, name, value, t_s):
+    def applied(self, name, value, t_s):
         self.commands.append((name, value, t_s))
 
     def log(self, level, message):
