@@ -51,8 +51,8 @@ DOORS = {
         "command": lambda v: check_command("cpap_pressure", v),
         "parameter interventions.p_ao_cmh2o":
             lambda v: params_from_mapping({"interventions.p_ao_cmh2o": v}, PatientParams()),
-        "parameter interventions.cpap_pressure_cmh2o":
-            lambda v: params_from_mapping({"interventions.cpap_pressure_cmh2o": v},
+        "parameter interventions.cpap_trigger_pressure_cmh2o":
+            lambda v: params_from_mapping({"interventions.cpap_trigger_pressure_cmh2o": v},
                                           PatientParams()),
         "scenario event": lambda v: parse_events([{"at_s": 1.0, "cpap_pressure_cmh2o": v}],
                                                  "t"),

@@ -69,7 +69,7 @@ def test_every_default_and_preset_value_is_allowed(preset: str | None) -> None:
 def test_one_truth_per_physical_quantity() -> None:
     """The airway-opening pressure, the larynx and the apnea each have one range."""
     assert ALL["interventions.p_ao_cmh2o"] is ALL["cpap_pressure"] is CPAP_PRESSURE
-    assert ALL["interventions.cpap_pressure_cmh2o"] is CPAP_PRESSURE
+    assert ALL["interventions.cpap_trigger_pressure_cmh2o"] is CPAP_PRESSURE
     assert ALL["upper_airway.expiratory_r_u_m_cmh2o_s_l"] is ALL["larynx_resistance"]
     assert ALL["breathing.apnea_duration_s"] is ALL[APNEA] is APNEA_DURATION
     assert CPAP_PRESSURE.interval() == "[0, 30]"

@@ -18,7 +18,7 @@
         variant: constant
         interventions:
           cpap_trigger_f_rec: 0.95
-          cpap_pressure_cmh2o: 5.0
+          cpap_trigger_pressure_cmh2o: 5.0
     distributions:
       chest_wall.d_w_cmh2o: {type: lognormal, median: 2.4, sigma: 0.25, low: 1.5, high: 4.0}
       breathing.a_mus_cmh2o: {type: normal, mean: 2.78, sd: 0.2, low: 2.3, high: 3.3}

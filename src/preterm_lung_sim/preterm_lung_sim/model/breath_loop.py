@@ -141,7 +141,7 @@ def finish_breath(c: Record, s: Record, vt_buf: np.ndarray, out: np.ndarray) -> 
     if (not apnea and c.cpap_trigger_f_rec > 0.0 and not s.cpap_on
             and f_rec_ei < c.cpap_trigger_f_rec):
         s.cpap_on = True
-        s.p_ao_cmh2o = c.cpap_pressure_cmh2o
+        s.p_ao_cmh2o = c.cpap_trigger_pressure_cmh2o
     if c.volume_loss and not apnea:
         p_drive = driving_pressure(c.loss_drive, s.y_ei[PEL], s.y_ee[PEL])
         f_drive = recruited_fraction(p_drive, s.alpha, s.gamma, s.c_f_cmh2o, s.d_f_cmh2o)

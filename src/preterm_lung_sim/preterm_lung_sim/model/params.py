@@ -154,7 +154,7 @@ class Interventions:
 
     p_ao_cmh2o: float = ranged(0.0, CPAP_PRESSURE)
     cpap_trigger_f_rec: float = ranged(0.0, Range(0.0, 1.0, high_open=True))
-    cpap_pressure_cmh2o: float = ranged(5.0, CPAP_PRESSURE)
+    cpap_trigger_pressure_cmh2o: float = ranged(5.0, CPAP_PRESSURE)
 
 
 @dataclass(frozen=True)

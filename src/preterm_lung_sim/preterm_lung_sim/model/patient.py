@@ -56,7 +56,7 @@ MID_RUN_PARAMETERS: dict[str, frozenset[str] | None] = {
     "small_airways": None,
     "viscoelastic": None,
     "lung": frozenset({"k_per_cmh2o"}),
-    "interventions": frozenset({"cpap_trigger_f_rec", "cpap_pressure_cmh2o"}),
+    "interventions": frozenset({"cpap_trigger_f_rec", "cpap_trigger_pressure_cmh2o"}),
     "volume_loss": None,
     "solver": None,
 }

@@ -99,7 +99,7 @@ class Range:
 # ---- commands and the requested apnea (the parameters' ranges sit at their fields) ----
 
 #: Airway-opening pressure P_ao (CPAP), the command and the parameters that set it
-#: (``interventions.p_ao_cmh2o``, the trigger's ``interventions.cpap_pressure_cmh2o``):
+#: (``interventions.p_ao_cmh2o``, the trigger's ``interventions.cpap_trigger_pressure_cmh2o``):
 #: continuous *positive* airway pressure, up to 30 cmH2O (docs/model.md, "Ranges").
 CPAP_PRESSURE = Range(0.0, 30.0, unit="cmH2O")
 #: Expiratory laminar upper-airway resistance R_u,m (the larynx command and

@@ -64,7 +64,7 @@ CONSTANTS = np.dtype([
     ("target_minute_ventilation_ml_min", "f8"),
     ("apnea", "?"), ("apnea_start_s", "f8"), ("apnea_duration_s", "f8"),
     # CPAP trigger
-    ("cpap_trigger_f_rec", "f8"), ("cpap_pressure_cmh2o", "f8"),
+    ("cpap_trigger_f_rec", "f8"), ("cpap_trigger_pressure_cmh2o", "f8"),
     # progressive volume loss (volume_loss.py; enums are its RULES, DRIVES, ... codes)
     ("volume_loss", "?"), ("loss_rule", "i8"), ("loss_drive", "i8"), ("open_fraction", "i8"),
     ("gamma_update", "i8"), ("brown_volume_ratio", "f8"), ("gain", "f8"),
@@ -127,8 +127,8 @@ def constants(p: PatientParams) -> np.ndarray:
     c["target_minute_ventilation_ml_min"] = b.target_minute_ventilation_ml_min
     c["apnea"], c["apnea_start_s"], c["apnea_duration_s"] = (
         b.apnea, b.apnea_start_s, b.apnea_duration_s)
-    c["cpap_trigger_f_rec"], c["cpap_pressure_cmh2o"] = (
-        iv.cpap_trigger_f_rec, iv.cpap_pressure_cmh2o)
+    c["cpap_trigger_f_rec"], c["cpap_trigger_pressure_cmh2o"] = (
+        iv.cpap_trigger_f_rec, iv.cpap_trigger_pressure_cmh2o)
     c["volume_loss"] = vl.enabled
     c["loss_rule"], c["loss_drive"] = RULES[vl.rule], DRIVES[vl.drive]
     c["open_fraction"], c["gamma_update"] = (
