@@ -12,11 +12,18 @@ setup:
 demo: setup
 	$(WITH_ROS) $(VENV_PY) -m preterm_lung_sim.tools.demo
 
+# The whole suite in two passes: everything without DDS on both cores (pytest-xdist, one
+# module per worker: module fixtures stay whole), then the ROS/DDS tests one at a time
+# (their timing assertions assume a free core). Both passes always run; either failing
+# fails the target.
 test: setup
-	$(WITH_ROS) $(VENV_PY) -m pytest tests -q
+	@rc=0; \
+	$(WITH_ROS) $(VENV_PY) -m pytest tests -q -m "not ros" -n 2 --dist loadfile || rc=1; \
+	$(WITH_ROS) $(VENV_PY) -m pytest tests -q -m ros || rc=1; \
+	exit $$rc
 
 # Model, contract, runner and unit tests: no DDS, no ROS processes, in parallel on
-# every core (pytest-xdist; ~25 s on 2 cores). `make test` stays serial (DDS timing).
+# every core (pytest-xdist). `make test` runs these and the rest (DDS tests serially).
 test-fast: setup
 	$(WITH_ROS) $(VENV_PY) -m pytest tests -q -m "not ros and not slow" -n auto
 

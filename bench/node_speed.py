@@ -355,8 +355,12 @@ def main() -> None:
                     help="comma list of rtf0, rtf1, closed_loop")
     ap.add_argument("--baseline-rev", default=None,
                     help="also measure the node files (nodes/) of this git revision")
+    ap.add_argument("--baseline-tree", default=None,
+                    help="also measure the whole package (engine, runner, model, nodes) of "
+                    "this git revision, e.g. the last main before a change")
     ap.add_argument("--current-rev", default="HEAD",
-                    help="with --baseline-rev: the package revision measured as current")
+                    help="with --baseline-rev/--baseline-tree: the package revision measured "
+                    "as current")
     ap.add_argument("--closed-loop-max-sim-s", type=float, default=3 * 3600.0,
                     help="closed loop: stop here if no failure (simulated s)")
     args = ap.parse_args()
@@ -366,12 +370,14 @@ def main() -> None:
         ap.error(f"unknown --parts {', '.join(sorted(unknown))} (rtf0, rtf1, closed_loop)")
     builds = [INSTALLED]
     scratch = None
-    if args.baseline_rev:
+    if args.baseline_rev or args.baseline_tree:
         scratch = Path(tempfile.mkdtemp(prefix="node_speed_builds_"))
         try:
+            baseline = (extract(args.baseline_tree, None, scratch / "baseline")
+                        if args.baseline_tree else
+                        extract(args.current_rev, args.baseline_rev, scratch / "baseline"))
             builds = [Build("current", extract(args.current_rev, None, scratch / "current")),
-                      Build("baseline", extract(args.current_rev, args.baseline_rev,
-                                                scratch / "baseline"))]
+                      Build("baseline", baseline)]
         except subprocess.CalledProcessError as exc:
             ap.error(f"git archive failed: {exc.stderr.decode(errors='replace').strip()}")
     result: dict[str, Any] = {"bench": "node_speed", "cpus": os.cpu_count(),
@@ -383,6 +389,9 @@ def main() -> None:
     if args.baseline_rev:
         result["revisions"] = {"current": args.current_rev,
                                "baseline_nodes": args.baseline_rev}
+    if args.baseline_tree:
+        result["revisions"] = {"current": args.current_rev,
+                               "baseline_tree": args.baseline_tree}
     result["targets"]["rtf0_recording_min"] = 150.0
     result["targets"]["closed_loop_min"] = 100.0
     if "rtf0" in parts:

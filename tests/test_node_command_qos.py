@@ -48,5 +48,6 @@ def test_default_qos_command_publisher_is_reported_truthfully(ros_env: dict[str,
             client.close()
     text = log.read_text()
     assert "cpap_pressure = 3 from t" in text
-    assert "(default_qos_commander)" in text
+    # the publisher's node by name, unless DDS has not told the patient its name yet
+    assert "(default_qos_commander)" in text or "(its node is not discovered yet)" in text
     assert "incompatible QoS" not in text and "No messages will be received" not in text, text

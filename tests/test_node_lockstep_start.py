@@ -31,9 +31,10 @@ from test_node_support import start_node, write_params
 
 pytest.importorskip("rclpy")
 
+from preterm_lung_sim.interface.scenario import Scenario  # noqa: E402
 from preterm_lung_sim.model.params import params_from_mapping, to_flat_dict  # noqa: E402
-from preterm_lung_sim.model.patient import Patient  # noqa: E402
 from preterm_lung_sim.recording.bag_reader import open_bag  # noqa: E402
+from preterm_lung_sim.runner.engine import BREATHS, CPAP, Engine  # noqa: E402
 
 STARTS = 20
 WAVE = 4  # beds started at once (own namespaces): 5 waves
@@ -46,12 +47,15 @@ FIELDS = ("breath_index", "start_time_s", "duration_s", "tidal_volume_ml", "eelv
 
 
 def in_process_ttf(cpap_from_breath: int) -> float:
-    patient = Patient(params_from_mapping(MODEL))
-    patient.run_breaths(cpap_from_breath)
-    patient.set_airway_opening_pressure(CPAP_CMH2O)
-    patient.run(max_hours=1.0)
-    assert patient.failed
-    return float(patient.failure_time_s or 0.0)
+    """TTF in process (the one loop, a breath per step) with CPAP from that breath on."""
+    engine = Engine(Scenario("lockstep", params_from_mapping(MODEL)), cut=BREATHS,
+                    horizon_s=3600.0)
+    if cpap_from_breath == 0:
+        engine.command(CPAP, CPAP_CMH2O)
+    outcome = engine.run(lambda _step, eng: {CPAP: CPAP_CMH2O}
+                         if eng.breaths_done == cpap_from_breath else None)
+    assert outcome.failed
+    return float(outcome.ttf_s or 0.0)
 
 
 def wait_for_text(path: Path, text: str, timeout_s: float, procs: list) -> str:

@@ -159,7 +159,8 @@ class PatientNode(Node):
                         if i.qos_profile.durability == DurabilityPolicy.VOLATILE]
             if volatile and all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
                                 for i in volatile):
-                who = ", ".join(sorted({i.node_name or "?" for i in volatile}))
+                names = {i.node_name for i in volatile} - {"", "_NODE_NAME_UNKNOWN_"}
+                who = ", ".join(sorted(names)) or "its node is not discovered yet"
                 self.get_logger().info(
                     f"volatile (default QoS) publisher on {topic} ({who}): its commands are "
                     "taken by the patient's volatile command reader (the latched reader "
