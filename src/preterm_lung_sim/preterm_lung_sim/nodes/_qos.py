@@ -23,11 +23,6 @@ def profile(spec: c.QosSpec) -> QoSProfile:
     )
 
 
-def topic_qos(name: str) -> QoSProfile:
-    """The profile of a patient topic by name (``state``, ``/bed1/breath``)."""
-    return profile(c.topic(name).qos)
-
-
 STREAM_QOS = profile(c.STREAM_QOS)
 BREATH_QOS = profile(c.BREATH_QOS)
 COMMAND_QOS = profile(c.COMMAND_QOS)

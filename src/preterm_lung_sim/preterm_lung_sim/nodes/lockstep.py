@@ -20,7 +20,7 @@ callback raises (the exception is logged).
 
 Interfaces (relative names, so ``-r __ns:=/bed1`` works): subscribes
 ``breath`` (preterm_lung_msgs/BreathMetrics, the patient's profile: reliable,
-transient_local, depth 1000); publishes ``cpap_pressure`` and
+volatile, depth 100: the contract's ``BREATH_QOS``); publishes ``cpap_pressure`` and
 ``larynx_resistance`` (std_msgs/Float64, reliable + transient_local depth 1:
 latched, accepted by every version of the patient) and ``breath_ack``
 (std_msgs/UInt32, reliable, volatile).  The ack publisher is created last:
