@@ -214,7 +214,7 @@ class ParamSpec:
             raise ParameterError(f"{name} = {value!r}: must be text")
         if self.type == "string":
             return value
-        if self.type == "double":
+        if self.type == "double" and isinstance(value, str):  # '2e6': a number as text
             number = to_number(value)
             return self.range.check(name, value if number is None else number)
         return self.range.check(name, value)
