@@ -12,14 +12,15 @@ setup:
 demo: setup
 	$(WITH_ROS) $(VENV_PY) -m preterm_lung_sim.tools.demo
 
-# The whole suite in two passes: everything without DDS on both cores (pytest-xdist, one
-# module per worker: module fixtures stay whole), then the ROS/DDS tests one at a time
-# (their timing assertions assume a free core). Both passes always run; either failing
-# fails the target.
+# The whole suite in two passes, both on the two cores (pytest-xdist): everything
+# without ROS a module per worker (module fixtures stay whole), then the ROS tests: the
+# DDS modules one at a time on one worker (tests/conftest.py: group "dds"), the modules
+# that only start the CLI in the ROS environment beside them. Both passes always run;
+# either failing fails the target.
 test: setup
 	@rc=0; \
 	$(WITH_ROS) $(VENV_PY) -m pytest tests -q -m "not ros" -n 2 --dist loadfile || rc=1; \
-	$(WITH_ROS) $(VENV_PY) -m pytest tests -q -m ros || rc=1; \
+	$(WITH_ROS) $(VENV_PY) -m pytest tests -q -m ros -n 2 --dist loadgroup || rc=1; \
 	exit $$rc
 
 # Model, contract, runner and unit tests: no DDS, no ROS processes, in parallel on

@@ -182,14 +182,25 @@ _ROS_MODULES = ("test_node_", "test_ros_", "test_recording_ros", "test_recording
 _SLOW_MODULES = ("test_cohort_dask", "test_model_later_code", "test_paper_table5", "test_fit_")
 
 
+#: ROS modules that run patients, controllers or clients over DDS: ``make test`` runs
+#: them one at a time on one xdist worker (one group); the other ``ros`` modules only
+#: start the CLI in the ROS environment and run beside them, a module per group.
+_DDS_MODULES = ("test_node_", "test_ros_", "test_recording_ros", "test_recording_node",
+                "test_trial", "test_control_dds", "test_monitor_browser", "test_parity",
+                "test_faults_node", "test_faults_record", "test_layout")
+
+
 def pytest_collection_modifyitems(config, items) -> None:
     """Mark every test that starts DDS or ROS processes ``ros`` (``make test-fast`` skips
     them): by module, or because it uses the ``ros_env`` / ``process_group`` fixtures;
-    and the long-running modules ``slow``."""
+    the long-running modules ``slow``; and each ``ros`` test's xdist group (``dds`` for
+    the DDS modules, else its module) for ``make test``'s ``--dist loadgroup``."""
     for item in items:
         module = item.path.name if hasattr(item, "path") else ""
         uses_ros = {"ros_env", "process_group"} & set(getattr(item, "fixturenames", ()))
         if module.startswith(_ROS_MODULES) or uses_ros:
             item.add_marker(pytest.mark.ros)
+            group = "dds" if module.startswith(_DDS_MODULES) else module
+            item.add_marker(pytest.mark.xdist_group(group))
         if module.startswith(_SLOW_MODULES):
             item.add_marker(pytest.mark.slow)
