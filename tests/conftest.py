@@ -179,7 +179,7 @@ _ROS_MODULES = ("test_node_", "test_ros_", "test_recording_ros", "test_recording
 
 
 #: Whole modules that run long simulations or process pools (``make test`` runs them).
-_SLOW_MODULES = ("test_cohort_dask", "test_model_later_code", "test_paper_table5", "test_fit_")
+_SLOW_MODULES = ("test_cohort_dask", "test_model_later_code", "test_paper_", "test_fit_")
 
 
 #: ROS modules that run patients, controllers or clients over DDS: ``make test`` runs
