@@ -471,9 +471,3 @@ def run_batch(scenario: Scenario, max_hours: float | None = None,
     collector = BreathCollector()
     outcome = run_scenario(scenario, [collector], cut, max_hours=max_hours, progress=progress)
     return outcome, collector.metrics
-
-
-def as_scenario(params: PatientParams, name: str = "parameters",
-                horizon_s: float | None = None) -> Scenario:
-    """A scenario of plain parameters (no events)."""
-    return Scenario(name, params, horizon_s)

@@ -57,18 +57,26 @@ def _survival(summary: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def _pairs(rows: pd.DataFrame, arms: list[str], ref: str
+           ) -> list[tuple[str, pd.DataFrame, pd.DataFrame]]:
+    """(arm, reference rows, arm rows) of every other arm, on the infants both ran (ok)."""
+    ok = rows[rows["status"] == "ok"]
+    r = ok[ok["arm"] == ref].set_index("sample_index")
+    out = []
+    for a in arms:
+        if a != ref:
+            b = ok[ok["arm"] == a].set_index("sample_index")
+            common = r.index.intersection(b.index)
+            out.append((a, r.loc[common], b.loc[common]))
+    return out
+
+
 def _paired(rows: pd.DataFrame, arms: list[str], ref: str, horizon_s: float, path: Path) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 5))
-    ok = rows[rows["status"] == "ok"]
-    r = ok[ok["arm"] == ref].set_index("sample_index")
-    for a in arms:
-        if a == ref:
-            continue
-        b = ok[ok["arm"] == a].set_index("sample_index")
-        common = r.index.intersection(b.index)
-        x = np.minimum(r.loc[common, "observed_s"].to_numpy(float), horizon_s) / 3600.0
-        y = np.minimum(b.loc[common, "observed_s"].to_numpy(float), horizon_s) / 3600.0
+    for a, r, b in _pairs(rows, arms, ref):
+        x = np.minimum(r["observed_s"].to_numpy(float), horizon_s) / 3600.0
+        y = np.minimum(b["observed_s"].to_numpy(float), horizon_s) / 3600.0
         ax.scatter(x, y, s=10, alpha=0.7, label=a)
     h = horizon_s / 3600.0
     ax.plot([0, h], [0, h], color="0.5", lw=0.8)
@@ -86,16 +94,10 @@ def _cost_gain(rows: pd.DataFrame, arms: list[str], ref: str, horizon_s: float,
                path: Path) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    ok = rows[rows["status"] == "ok"]
-    r = ok[ok["arm"] == ref].set_index("sample_index")
-    for a in arms:
-        if a == ref:
-            continue
-        b = ok[ok["arm"] == a].set_index("sample_index")
-        common = r.index.intersection(b.index)
-        gain = (np.minimum(b.loc[common, "observed_s"].to_numpy(float), horizon_s)
-                - np.minimum(r.loc[common, "observed_s"].to_numpy(float), horizon_s)) / 3600.0
-        ax.scatter(b.loc[common, "pressure_time_product_cmh2o_h"], gain, s=10, alpha=0.7, label=a)
+    for a, r, b in _pairs(rows, arms, ref):
+        gain = (np.minimum(b["observed_s"].to_numpy(float), horizon_s)
+                - np.minimum(r["observed_s"].to_numpy(float), horizon_s)) / 3600.0
+        ax.scatter(b["pressure_time_product_cmh2o_h"], gain, s=10, alpha=0.7, label=a)
     ax.axhline(0.0, color="0.5", lw=0.8)
     ax.set_xlabel("pressure-time product (cmH2O h)")
     ax.set_ylabel(f"time gained over {ref} (h, censored at the horizon)")
