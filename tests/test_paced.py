@@ -184,22 +184,35 @@ def test_pacing_never_early_and_reanchors() -> None:
     r = runner("high_cw", sink, clock=clock, real_time_factor=2.0, chunk_s=0.5,
                publish_rate_hz=10.0)
     waits: list[float] = []
+    published: list[tuple[float, float]] = []  # (wall time, simulated end of the chunk)
 
     def wait(timeout: float | None = None) -> bool:
         waits.append(timeout or 0.0)
         clock.t += timeout or 0.0
         return False
 
+    def samples(rows, offset_s, with_clock):
+        published.append((clock.t, offset_s + rows[-1, 0]))
+        ListSink.samples(sink, rows, offset_s, with_clock)
+
     r._wake.wait = wait  # type: ignore[method-assign]
-    for _ in range(4):
-        r.run_once()
+    sink.samples = samples  # type: ignore[method-assign]
+
+    def run_chunks(n: int) -> None:
+        goal = len(published) + n
+        while len(published) < goal:
+            r.run_once()
+
+    run_chunks(4)
     # 0.5 s simulated per chunk at r = 2 -> 0.25 s wall each, never published early
-    assert waits == pytest.approx([0.25] * 4)
+    assert [wall - 100.0 for wall, _ in published] == pytest.approx([0.25, 0.5, 0.75, 1.0])
+    assert all(wall - 100.0 >= sim / 2.0 - 1e-9 for wall, sim in published)
+    assert sum(waits) == pytest.approx(1.0) and max(waits) <= 0.25 + 1e-9
     assert r.patient.t_s == pytest.approx(2.0)
     clock.t += 5.0  # far behind (> MAX_LAG_S): re-anchor, no burst
-    r.run_once()
-    r.run_once()
-    assert waits[-1] == pytest.approx(0.25)
+    n = len(waits)
+    run_chunks(2)
+    assert sum(waits[n:]) == pytest.approx(0.5)
 
 
 def test_pause_reset_and_failure_status() -> None:
@@ -251,3 +264,35 @@ def test_breaths_mode_pacing_holds_each_breath_until_due() -> None:
         assert seen_at_wait[-1] == before
     # one breath = 1 s simulated at 60/min; at r = 10 it is due 0.1 s after the last
     assert sum(waits) == pytest.approx(r.patient.t_s / 10.0, rel=1e-6)
+
+
+@pytest.mark.parametrize("mode", ["samples", "breaths"])
+def test_a_signal_stops_the_loop_without_taking_a_lock(mode: str) -> None:
+    """SIGINT's handler runs between two bytecodes of the main thread, possibly
+    inside ``Event.wait`` with the event's lock held (the CI hang of stop 19):
+    the signal path must not take that lock, and the loop must see it within a
+    wait slice even at a slow real-time factor (chunk 1 s at 0.01x = 100 s)."""
+    import threading
+    import time
+
+    from preterm_lung_sim.runner.paced import IDLE_SLICE_S
+
+    r = runner("s3", real_time_factor=0.01, publish_mode=mode, chunk_s=1.0)
+    held = [r._wake._cond, r._stop_event._cond]  # what the main thread may hold
+    for cond in held:
+        cond.acquire()
+    try:
+        done = threading.Event()
+        threading.Thread(target=lambda: (r.stop_from_signal(), done.set()), daemon=True).start()
+        assert done.wait(2.0), "stop_from_signal blocked on a lock the loop holds"
+    finally:
+        for cond in held:
+            cond.release()
+    r2 = runner("s3", real_time_factor=0.01, publish_mode=mode, chunk_s=1.0)
+    t = threading.Thread(target=r2.run, daemon=True)
+    t.start()
+    time.sleep(0.3)  # the loop is inside its paced wait
+    t0 = time.monotonic()
+    r2.stop_from_signal()
+    t.join(timeout=5.0)
+    assert not t.is_alive() and time.monotonic() - t0 < 5 * IDLE_SLICE_S + 1.0

@@ -296,7 +296,7 @@ def main(args: list[str] | None = None) -> int:
         for warning in parameter_file_warnings(node.argv, node.get_fully_qualified_name()):
             node.get_logger().warning(warning)
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: runner.request_stop())
+            signal.signal(sig, lambda *_: runner.stop_from_signal())
         sys.setswitchinterval(GIL_SWITCH_S)
         executor = SingleThreadedExecutor()
         executor.add_node(node)

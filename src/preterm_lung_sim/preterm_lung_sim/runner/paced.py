@@ -263,10 +263,20 @@ class PatientRunner:
                 self.sink.log(ERROR, f"request failed: {exc!r}")
 
     def request_stop(self) -> None:
-        """Leave :meth:`run` (any thread, signal handlers included)."""
+        """Leave :meth:`run` at once (any thread; not from a signal handler)."""
         self.stopped = True
         self._stop_event.set()
         self._wake.set()
+
+    def stop_from_signal(self) -> None:
+        """Leave :meth:`run` within :data:`IDLE_SLICE_S` (signal handlers).
+
+        Only a flag: a Python signal handler runs in the main thread between
+        two bytecodes, possibly inside ``Event.wait`` with the event's lock
+        held, so setting an event here can deadlock the loop it should stop.
+        Every wait of the loop is bounded by :data:`IDLE_SLICE_S`.
+        """
+        self.stopped = True
 
     # --------------------------------------------------------------- requests
     def command(self, name: str, value: float) -> None:
@@ -560,8 +570,9 @@ class PatientRunner:
         r = self.settings.real_time_factor
         if r > 0.0 and self.settings.publish_mode == "samples":
             remaining = self._deadline(self.settings.chunk_s) - self._now()
-            if remaining > 0.0 and self._wake.wait(remaining):
-                return  # apply the request first, then wait for the rest
+            if remaining > 0.0 and (self._wake.wait(min(remaining, IDLE_SLICE_S))
+                                    or remaining > IDLE_SLICE_S):
+                return  # apply the request (or see a stop) first, then wait for the rest
             self.step()
             return
         if r > 0.0:  # breaths mode: integrate the breath, publish it when it is due
