@@ -24,6 +24,7 @@ import pytest
 from conftest import REPO
 
 from preterm_lung_sim.interface import contract as c
+from preterm_lung_sim.tools import launch_plan as common
 
 LAUNCH_DIR = REPO / "src/preterm_lung_sim/launch"
 
@@ -37,7 +38,6 @@ def load(path: Path, name: str) -> types.ModuleType:
     return module
 
 
-common = load(LAUNCH_DIR / "_common.py", "preterm_lung_sim_launch_common")
 
 
 def context(**values: str) -> types.SimpleNamespace:
@@ -260,4 +260,13 @@ def test_launch_files_do_not_substitute_strings() -> None:
     """Item 1's bug: configurations are strings, never ``perform_substitution``'d."""
     for path in LAUNCH_DIR.glob("*.py"):
         assert "perform_substitution" not in path.read_text(), path.name
-    assert Path(str(common.__file__)).name == "_common.py"
+
+def test_launch_files_are_one_call_of_the_installed_plan() -> None:
+    """The logic lives in the package (imported, type-checked, tested); a launch file
+    only names its kind, so the three cannot drift apart."""
+    for path in sorted(LAUNCH_DIR.glob("*.launch.py")):
+        kind = path.name.removesuffix(".launch.py")
+        assert kind in common.KINDS, path.name
+        assert f'return description("{kind}")' in path.read_text(), path.name
+    assert sorted(p.name for p in LAUNCH_DIR.iterdir() if p.suffix == ".py") == sorted(
+        f"{k}.launch.py" for k in common.KINDS)

@@ -1,4 +1,4 @@
-"""Shared by the three launch files (not a launch file itself; they load it by path).
+"""What the three launch files in ``launch/`` do (each is one call of :func:`description`).
 
 Two halves:
 
