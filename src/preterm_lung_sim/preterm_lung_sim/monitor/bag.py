@@ -67,7 +67,7 @@ class BagView:
         width = 1 + len(WAVE_FIELDS)
         if self.state_topic is None:
             return np.zeros((0, width))
-        reader = analysis._Columns(self.bag, self.state_topic, (*_STAMP, *WAVE_FIELDS))
+        reader = analysis.TopicColumns(self.bag, self.state_topic, (*_STAMP, *WAVE_FIELDS))
         parts: list[np.ndarray] = []
         kept = 0
         offset = 0  # index of the next sample in the whole stream (stride phase)

@@ -169,7 +169,7 @@ def _maybe_json(value: str) -> Any:
     return decoded
 
 
-class _Columns:
+class TopicColumns:
     """Decode chosen fields of one topic from chunk views into numpy columns.
 
     Fixed-layout messages (per the bag's own schema) are decoded in bulk with
@@ -453,7 +453,7 @@ def topic_columns(
 
     Fixed-layout types are decoded in bulk; memory is that of the result.
     """
-    reader = _Columns(bag, topic, fields)
+    reader = TopicColumns(bag, topic, fields)
     times: list[np.ndarray] = []
     cols: dict[str, list[np.ndarray]] = {f: [] for f in fields}
     for view in bag.iter_chunks([topic]):
@@ -513,13 +513,13 @@ def analyze_bag(path: str | Path, bag: Bag | None = None) -> AnalysisResult:
     if state_topic is None and breath_topic is None:
         reasons = "; ".join(warnings) if warnings else "no /state or /breath topic"
         raise BagError(f"nothing to analyse in {path}: {reasons}")
-    readers: dict[str, _Columns] = {}
+    readers: dict[str, TopicColumns] = {}
     if breath_topic:
-        readers[breath_topic] = _Columns(bag, breath_topic, BREATH_COLUMNS)
+        readers[breath_topic] = TopicColumns(bag, breath_topic, BREATH_COLUMNS)
     if state_topic:
-        readers[state_topic] = _Columns(bag, state_topic, STATE_COLUMNS)
+        readers[state_topic] = TopicColumns(bag, state_topic, STATE_COLUMNS)
     for topic in command_topics:
-        readers[topic] = _Columns(bag, topic, ("data",))
+        readers[topic] = TopicColumns(bag, topic, ("data",))
     breath_parts: list[dict[str, np.ndarray]] = []
     state = _StateBreaths()
     waves = _Waveforms()
