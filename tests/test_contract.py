@@ -57,8 +57,8 @@ def test_package_xml_declares_every_runtime_import() -> None:
     used -= {"preterm_lung_sim", "launch", "launch_ros"}
     missing = sorted(ROSDEP_KEYS.get(m, m) for m in used if ROSDEP_KEYS.get(m, m) not in declared)
     assert not missing, f"package.xml lacks exec_depend for {missing}"
-    launch = set().union(*(imports_of(p) for p in (REPO / "src/preterm_lung_sim/launch").glob(
-        "*.py")))
+    launch = set().union(*(imports_of(p) for p in [
+        *(REPO / "src/preterm_lung_sim/launch").glob("*.py"), PKG / "tools/launch_plan.py"]))
     assert {"launch", "launch_ros"} <= launch and {"launch", "launch_ros"} <= declared
 
 

@@ -154,8 +154,8 @@ def test_topics_types_and_qos(live: Live) -> None:
                 for i in mine}
         assert seen == expected, topic
     services = dict(node.get_service_names_and_types())
-    assert services["/reset"] == ["std_srvs/srv/Trigger"]
-    assert services["/pause"] == ["std_srvs/srv/SetBool"]
+    for service in contract.SERVICES:  # the contract's table is what the node offers
+        assert services["/" + service.name] == [service.srv_type], service
 
 
 def test_rate_100hz_sim_and_wall(live: Live) -> None:

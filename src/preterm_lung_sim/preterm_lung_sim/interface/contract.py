@@ -172,6 +172,29 @@ def clock_topic(namespace: str) -> str:
     return "/clock" if ns in ("", "/") else f"{ns}/clock"
 
 
+# ------------------------------------------------------------------ services
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    """One service of the patient node (relative name: ``/bed1/reset`` in a namespace)."""
+
+    name: str
+    srv_type: str
+    description: str
+
+
+TRIGGER = "std_srvs/srv/Trigger"
+SET_BOOL = "std_srvs/srv/SetBool"
+RESET_SERVICE = ServiceSpec(
+    "reset", TRIGGER, "a new run of the same scenario from t = 0 (the published time keeps "
+    "increasing, breath_index restarts at 0); staged model parameters apply")
+PAUSE_SERVICE = ServiceSpec(
+    "pause", SET_BOOL, "data: true pauses the simulation, false resumes it (and starts a "
+    "start_paused patient); logged with the exact simulated time")
+SERVICES: tuple[ServiceSpec, ...] = (RESET_SERVICE, PAUSE_SERVICE)
+
+
 # ---------------------------------------------------------------- parameters
 
 
@@ -343,6 +366,8 @@ def markdown_tables() -> str:
         q = t.qos
         lines.append(f"| `{t.name}` | {t.msg_type.split('/')[-1]} | {t.direction} | "
                      f"{q.reliability}, {q.durability}, {q.depth}: {q.why} | {unit} | {t.rate} |")
+    lines += ["", "| service | type | |", "|---|---|---|"]
+    lines += [f"| `{v.name}` | {v.srv_type.split('/')[-1]} | {v.description} |" for v in SERVICES]
     lines += ["", "| parameter | default | allowed | |", "|---|---|---|---|"]
     for p in PATIENT_PARAMETERS:
         default = str(p.default).lower() if isinstance(p.default, bool) else (

@@ -40,8 +40,7 @@ from .foxglove_relay import FoxgloveRelay
 from .server import Log
 from .view import WAVE_FIELDS, BedState, bed_key, layout, resolve
 
-#: The patient node's services (patient_node creates them; the contract has no service table).
-PAUSE_SERVICE, RESET_SERVICE = "pause", "reset"
+PAUSE_SERVICE, RESET_SERVICE = c.PAUSE_SERVICE.name, c.RESET_SERVICE.name
 DISCOVERY_S = 1.0
 SERVICE_TIMEOUT_S = 5.0
 #: Topics the page needs (simulated time comes with every one of them), and with

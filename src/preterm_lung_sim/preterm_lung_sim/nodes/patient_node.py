@@ -126,8 +126,8 @@ class PatientNode(Node):
         self.create_subscription(UInt32, "breath_ack", self._on_ack, _qos.ACK_QOS)
         self._ack_topic = self.resolve_topic_name("breath_ack")
         self._ack_cache = (0, 0.0)
-        self.create_service(Trigger, "reset", self._on_reset)
-        self.create_service(SetBool, "pause", self._on_pause)
+        self.create_service(Trigger, c.RESET_SERVICE.name, self._on_reset)
+        self.create_service(SetBool, c.PAUSE_SERVICE.name, self._on_pause)
 
     def _command_cb(self, name: str) -> Any:
         def callback(msg: Float64, info: Any) -> None:

@@ -49,6 +49,7 @@ from typing import Any
 
 import yaml
 
+from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.nodes import _qos
 
 from .suite import TrialScenario
@@ -192,7 +193,7 @@ class Monitor:
         self._lock = threading.Lock()
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag,
                                       _qos.DIAGNOSTICS_QOS)
-        self.pause_client = self.node.create_client(SetBool, "/pause")
+        self.pause_client = self.node.create_client(SetBool, "/" + c.PAUSE_SERVICE.name)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
