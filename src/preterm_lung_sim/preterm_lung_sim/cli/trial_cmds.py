@@ -12,8 +12,10 @@ docs/trials.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -41,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      help="a cohort file with one base arm (e.g. "
                           "config/cohorts/high_cw_population.yaml): every sampled infant in "
                           "every arm; rerun with the same --out to resume")
+    pop.add_argument("--patients", type=int, default=None, metavar="N",
+                     help="sample N infants instead of the file's cohort.patients (sobol: "
+                          "the first N of the same sequence)")
     pop.add_argument("--policy-params", default="", metavar="TEXT",
                      help="the class's parameters: 'name=value,...' or a YAML mapping")
     pop.add_argument("--observation", choices=("truth", "device"), default="truth",
@@ -305,6 +310,8 @@ def population_from_args(args: argparse.Namespace) -> Any:
         label = f"{label}_test"  # a reference with other parameters is its own arm
     try:
         cohort = load_cohort(args.cohort)
+        if args.patients is not None:
+            cohort = _resized(cohort, args.patients)
         params = tuple(sorted(parse_params(args.policy_params).items()))
         if command:
             arms = [ArmSpec(label, "", (), args.observation, command=command)]
@@ -319,6 +326,39 @@ def population_from_args(args: argparse.Namespace) -> Any:
         return make_population(cohort, arms, args.max_horizon_h, sensor, beds)
     except (ParameterError, PolicyParameterError, OSError) as exc:
         raise CliError(str(exc)) from None
+
+
+def ranking(summary: dict[str, Any]) -> str:
+    """One line: the arms best first by restricted mean survival time (the primary endpoint
+    over the horizon), each other arm's RMST difference and log-rank p against the reference."""
+    ref = summary["reference"]
+    arms = [(name, arm["rmst"]["rmst_h"]) for name, arm in summary["arms"].items()]
+    order = sorted(arms, key=lambda a: -math.inf if a[1] is None else -a[1])
+    parts = []
+    for rank, (name, rmst_h) in enumerate(order, 1):
+        vs = summary["versus_reference"].get(name)
+        text = f"{rank}. {name} {'-' if rmst_h is None else f'{rmst_h:.3g} h'}"
+        if name == ref:
+            text += " (reference)"
+        elif vs and vs.get("rmst_difference_h") is not None:
+            p = vs.get("logrank_p")
+            text += (f" ({vs['rmst_difference_h']:+.3g} h vs {ref}, log-rank p "
+                     f"{'-' if p is None else f'{p:.2g}'})")
+        parts.append(text)
+    return f"ranking by RMST to {summary['horizon_h']:g} h: " + "; ".join(parts)
+
+
+def _resized(cohort: Any, patients: int) -> Any:
+    """The cohort with ``patients`` infants (--patients; CliError for a bad value)."""
+    from preterm_lung_sim.cli.errors import CliError
+    from preterm_lung_sim.cohort.spec import MAX_PATIENTS
+
+    if not 1 <= patients <= MAX_PATIENTS:
+        raise CliError(f"--patients = {patients} is outside the allowed range "
+                       f"[1, {MAX_PATIENTS}]")
+    if cohort.sampler == "saltelli":
+        raise CliError("--patients: a saltelli design sets its size in the cohort file")
+    return dataclasses.replace(cohort, patients=patients, requested_patients=patients)
 
 
 def cmd_population(args: argparse.Namespace) -> int:
@@ -360,6 +400,7 @@ def cmd_population(args: argparse.Namespace) -> int:
                 f"; HR vs {summary['reference']} {vs['hazard_ratio']:.3g}"
             print(f"{name}: {arm['ok']} ok ({arm['failed']} failed, {arm['censored']} censored)"
                   f", median TTF {med}, RMST {rmst_h}{hr}")
+        print(ranking(summary))
         print(f"report: {out / 'report.html'} (also report.md, summary.json, results.parquet)")
     if stats is not None and stats.failed_batches:
         for line in stats.failed_batches:
