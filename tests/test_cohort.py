@@ -21,7 +21,7 @@ from preterm_lung_sim.cohort import worker as runner
 from preterm_lung_sim.cohort.distributions import Distribution
 from preterm_lung_sim.cohort.sampling import design, unit_design
 from preterm_lung_sim.cohort.spec import load_cohort, spec_from_mapping
-from preterm_lung_sim.cohort.summary import kaplan_meier, survival_quantile
+from preterm_lung_sim.cohort.survival import Z95, kaplan_meier
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.model.patient import SolverError
 from preterm_lung_sim.model.scenarios import TABLE5, scenario_params
@@ -129,17 +129,55 @@ def test_kaplan_meier_with_censoring() -> None:
     # failures at 1, 2 (two), censored at 3 and at the horizon 5, failure at 4.
     t = np.array([1.0, 2.0, 2.0, 3.0, 4.0, 5.0])
     failed = np.array([True, True, True, False, True, False])
-    times, surv = kaplan_meier(t, failed)
+    km = kaplan_meier(t, failed)
     # 6 at risk: 1 fails at t=1 -> 5/6; 5 at risk, 2 fail at t=2 -> 5/6 * 3/5 = 1/2;
     # one censored at 3 leaves 2 at risk; 1 fails at t=4 -> 1/2 * 1/2 = 1/4.
-    assert times.tolist() == [0.0, 1.0, 2.0, 4.0]
-    assert np.allclose(surv, [1.0, 5 / 6, 0.5, 0.25])
-    assert survival_quantile(times, surv, 0.5) == 2.0
-    assert survival_quantile(times, surv, 0.8) is None  # never reached: "> horizon"
+    assert km.t.tolist() == [0.0, 1.0, 2.0, 4.0]
+    assert np.allclose(km.surviving, [1.0, 5 / 6, 0.5, 0.25])
+    assert km.quantile(0.5) == 2.0  # S = 1/2 exactly at 2: the first time S <= 1/2
+    assert km.quantile(0.8) is None  # never reached: "> horizon"
     # Common horizon only: KM is the plain fraction not yet failed.
     t2 = np.array([1.0, 2.0, 9.0, 9.0])
-    _, s2 = kaplan_meier(t2, np.array([True, True, False, False]))
-    assert np.allclose(s2, [1.0, 0.75, 0.5])
+    assert np.allclose(kaplan_meier(t2, np.array([True, True, False, False])).surviving,
+                       [1.0, 0.75, 0.5])
+    # No failure at all (or no row): S = 1 throughout, no median.
+    flat = kaplan_meier(np.array([3.0, 3.0]), np.array([False, False]))
+    assert flat.t.tolist() == [0.0] and flat.surviving.tolist() == [1.0]
+    assert flat.quantile(0.5) is None and flat.restricted_mean(3.0).value == 3.0
+
+
+def test_kaplan_meier_hand_worked_table_with_ties_and_censoring() -> None:
+    """A table worked by hand: a censoring tied with two failures at t = 2 (still at risk
+    there), Greenwood standard error, the log(-log) band, quantiles and RMST."""
+    t = np.array([1.0, 2.0, 2.0, 2.0, 3.0, 4.0, 5.0])
+    failed = np.array([True, True, True, False, False, True, False])
+    km = kaplan_meier(t, failed)
+    #  t   n  d   S
+    #  1   7  1   6/7
+    #  2   6  2   6/7 * 4/6 = 4/7      (the censored 2 is at risk at 2)
+    #  4   2  1   4/7 * 1/2 = 2/7      (3 censored; 5 censored at the horizon)
+    assert km.t.tolist() == [0.0, 1.0, 2.0, 4.0]
+    assert km.at_risk.tolist() == [7, 7, 6, 2] and km.failures.tolist() == [0, 1, 2, 1]
+    assert np.allclose(km.surviving, [1.0, 6 / 7, 4 / 7, 2 / 7])
+    assert (km.quantile(0.25), km.quantile(0.5), km.quantile(0.8)) == (2.0, 4.0, None)
+    # Greenwood at t = 2: var = S^2 (1/(7*6) + 2/(6*4)); band on the log(-log) scale.
+    s = 4 / 7
+    se = s * math.sqrt(1 / 42 + 2 / 24)
+    width = Z95 * se / (s * abs(math.log(s)))
+    lower = math.exp(-math.exp(math.log(-math.log(s)) + width))
+    upper = math.exp(-math.exp(math.log(-math.log(s)) - width))
+    assert (km.lower[2], km.upper[2]) == pytest.approx((lower, upper), rel=1e-12)
+    assert km.lower[2] < s < km.upper[2]
+    # RMST to tau = 5: 1 + 1 * 6/7 + 2 * 4/7 + 1 * 2/7 = 23/7; variance sum A_i^2 d/(n(n-d))
+    # with A_i the area from t_i to tau: 16/7 (t=1), 10/7 (t=2), 2/7 (t=4).
+    r = km.restricted_mean(5.0)
+    assert r.value == pytest.approx(23 / 7, rel=1e-12)
+    var = (16 / 7) ** 2 / 42 + (10 / 7) ** 2 * 2 / 24 + (2 / 7) ** 2 / 2
+    assert r.se == pytest.approx(math.sqrt(var), rel=1e-12)
+    assert (r.lower, r.upper) == pytest.approx((23 / 7 - Z95 * r.se, 23 / 7 + Z95 * r.se))
+    # Order of the input does not matter.
+    perm = np.array([6, 3, 0, 5, 2, 4, 1])
+    assert np.array_equal(kaplan_meier(t[perm], failed[perm]).surviving, km.surviving)
 
 
 def test_inadmissible_patient_is_a_row_not_an_exception() -> None:

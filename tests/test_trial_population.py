@@ -130,8 +130,8 @@ def test_endpoints_against_published_values() -> None:
     assert vs["logrank_chi2"] == pytest.approx(16.79, abs=0.01)
     assert vs["hazard_ratio"] == pytest.approx(4.82, abs=0.01)
     assert vs["hazard_ratio_ci"] == pytest.approx([2.15, 10.81], abs=0.01)
-    km_ct = endpoints.kaplan_meier(np.array(ct_t, float), np.ones(21, bool))
-    km_mp = endpoints.kaplan_meier(np.array(mp_t, float), np.array(mp_e, bool))
+    km_ct = endpoints.km_endpoint(np.array(ct_t, float), np.ones(21, bool))
+    km_mp = endpoints.km_endpoint(np.array(mp_t, float), np.array(mp_e, bool))
     assert (km_ct["median_h"], km_mp["median_h"]) == (8.0, 23.0)
     assert km_mp["surviving"][1] == pytest.approx(1 - 3 / 21)  # 3 events of 21 at week 6
     r = endpoints.rmst(np.array(ct_t, float), np.ones(21, bool), 23.0)

@@ -1,11 +1,11 @@
 """Cohort summary: survival with censoring, TTF quantiles, Sobol indices.
 
 * **Survival** S(t), the fraction of an arm's patients not yet failed at t,
-  is the Kaplan-Meier estimator: at each failure time t_i,
-  S <- S (1 - d_i / n_i) with d_i failures among the n_i patients still at
-  risk; a patient without failure by its horizon is censored there (leaves
-  the risk set without a failure). With one common horizon this is the plain
-  fraction not failed before the horizon, and it is undefined after it.
+  is the Kaplan-Meier estimate (:func:`.survival.kaplan_meier`, the
+  project's one): a patient without failure by its horizon is censored there
+  (leaves the risk set without a failure). With one common horizon this is
+  the plain fraction not failed before the horizon, and it is undefined
+  after it.
 * **Quantile** q of TTF: the first time S(t) <= 1 - q; if the survival curve
   never falls that far before the horizon the quantile is only known to be
   "> horizon" (reported as null with ``censored: true``).
@@ -34,41 +34,9 @@ import pandas as pd
 
 from .sampling import salib_problem
 from .spec import CohortSpec
+from .survival import kaplan_meier
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
-
-
-def kaplan_meier(time_s: np.ndarray, failed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Kaplan-Meier survival: (t, S(t)) steps at each distinct failure time, from (0, 1)."""
-    time_s = np.asarray(time_s, dtype=float)
-    failed = np.asarray(failed, dtype=bool)
-    t_out, s_out = [0.0], [1.0]
-    if len(time_s) == 0:
-        return np.array(t_out), np.array(s_out)
-    order = np.argsort(time_s, kind="stable")
-    time_s, failed = time_s[order], failed[order]
-    at_risk = len(time_s)
-    surv = 1.0
-    i = 0
-    while i < len(time_s):
-        t = time_s[i]
-        j = i
-        while j < len(time_s) and time_s[j] == t:
-            j += 1
-        deaths = int(failed[i:j].sum())
-        if deaths:
-            surv *= 1.0 - deaths / at_risk
-            t_out.append(float(t))
-            s_out.append(surv)
-        at_risk -= j - i
-        i = j
-    return np.array(t_out), np.array(s_out)
-
-
-def survival_quantile(t: np.ndarray, s: np.ndarray, q: float) -> float | None:
-    """First time the survival curve falls to 1 - q or below; None if it never does."""
-    hit = np.nonzero(s <= 1.0 - q + 1e-12)[0]
-    return float(t[hit[0]]) if len(hit) else None
 
 
 def _finite(x: float) -> float | None:
@@ -80,10 +48,10 @@ def arm_summary(rows: pd.DataFrame, horizon_s: float) -> dict[str, Any]:
     ok = rows[rows["status"] == "ok"]
     t_obs = ok["observed_s"].to_numpy(dtype=float)
     failed = ok["failed"].to_numpy(dtype=bool)
-    t, s = kaplan_meier(t_obs, failed)
+    km = kaplan_meier(t_obs, failed)
     quantiles = {}
     for q in QUANTILES:
-        value = survival_quantile(t, s, q)
+        value = km.quantile(q)
         quantiles[f"q{round(q * 100):02d}"] = {
             "ttf_hours": None if value is None else value / 3600.0,
             "censored": value is None,
@@ -102,7 +70,7 @@ def arm_summary(rows: pd.DataFrame, horizon_s: float) -> dict[str, Any]:
         "ttf_failed_mean_hours": _finite(float(ttf_h.mean())) if len(ttf_h) else None,
         "fraction_failed_by_horizon": (float(failed.mean()) if len(ok) else None),
         "cpap_started": int(np.isfinite(cpap).sum()),
-        "survival": {"t_hours": (t / 3600.0).tolist(), "surviving": s.tolist()},
+        "survival": {"t_hours": (km.t / 3600.0).tolist(), "surviving": km.surviving.tolist()},
         "wall_s_per_patient_mean": _finite(float(rows["wall_s"].mean())) if len(rows) else None,
     }
 

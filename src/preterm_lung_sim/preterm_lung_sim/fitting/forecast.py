@@ -9,7 +9,7 @@ the model's defaults), so ``preterm-lung simulate FIT.yaml`` runs the twin.
 every policy to failure (90% volume loss) or the horizon, each through the
 engine (:func:`preterm_lung_sim.runner.engine.run_scenario`), and summarises
 the time to failure per policy by Kaplan-Meier
-(:func:`preterm_lung_sim.cohort.summary.kaplan_meier`, censoring at the horizon).
+(:func:`preterm_lung_sim.cohort.survival.kaplan_meier`, censoring at the horizon).
 
 Sampling (``uncertainty``): ``with-prior`` (default) draws the parameters left
 at their prior from their prior uncertainty and the fitted ones from the
@@ -38,7 +38,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from preterm_lung_sim.cohort.summary import kaplan_meier, survival_quantile
+from preterm_lung_sim.cohort.survival import kaplan_meier
 from preterm_lung_sim.interface.scenario import Event, Scenario
 from preterm_lung_sim.model.params import (
     ParameterError,
@@ -171,9 +171,10 @@ def forecast(res: FitResult, pols: list[Policy], n: int = 50, seed: int = 1,
         rows = [r for r in runs[pol.name] if r["status"] == "ok"]
         t = np.array([r["ttf_s"] if r["failed"] else r["observed_s"] for r in rows])
         f = np.array([bool(r["failed"]) for r in rows])
-        kt, ks = kaplan_meier(t, f)
+        km = kaplan_meier(t, f)
+        kt, ks = km.t, km.surviving
         curves[pol.name] = (kt, ks)
-        q = {f"{qq:g}": _hours(survival_quantile(kt, ks, qq)) for qq in QUANTILES}
+        q = {f"{qq:g}": _hours(km.quantile(qq)) for qq in QUANTILES}
         summary["policies"][pol.name] = {
             "failed": int(f.sum()), "censored": int((~f).sum()),
             "invalid": len(runs[pol.name]) - len(rows), "quantiles_hours": q,

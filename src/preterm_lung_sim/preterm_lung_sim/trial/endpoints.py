@@ -2,13 +2,15 @@
 
 Primary: time to failure (TTF), censored at the horizon.
 
-* Kaplan-Meier per arm (``statsmodels.duration.survfunc.SurvfuncRight``), 95%
-  pointwise bands on the log(-log) scale from its Greenwood standard error;
-  median and quartile TTF with their intervals (statsmodels ``quantile_ci``).
+* Kaplan-Meier per arm (the project's one, :mod:`preterm_lung_sim.cohort.survival`,
+  on statsmodels), 95% pointwise bands on the log(-log) scale from its
+  Greenwood standard error; median TTF (first time S <= 1/2) with its
+  interval (statsmodels ``quantile_ci``).
 * Restricted mean survival time (RMST) at the horizon: the area under the KM
   curve up to it, with the Greenwood-type variance
   ``sum_i A_i^2 d_i / (n_i (n_i - d_i))`` (A_i = the area from event time t_i
-  to the horizon) and a normal 95% interval.
+  to the horizon) and a normal 95% interval
+  (:meth:`~preterm_lung_sim.cohort.survival.KaplanMeier.restricted_mean`).
 * Against the reference arm: the log-rank test (``survdiff``) and a Cox
   hazard ratio of the arm vs the reference (``PHReg``, Efron ties) with 95% CI.
 * Paired, per infant (same sample index in both arms): who lasts longer
@@ -20,9 +22,7 @@ Secondary (means per arm over ok rows): pressure-time product, time above
 8 cmH2O, time to first CPAP, command changes, imposed work of breathing
 (device arms).  Rows whose status is not ``ok`` are counted, never scored.
 
-Why statsmodels and not lifelines: lifelines 0.30.3 pins pandas < 3 (it
-would downgrade this environment's pandas 3.1); statsmodels 0.15 has KM,
-log-rank and Cox and works with it.
+Why statsmodels and not lifelines: see :mod:`preterm_lung_sim.cohort.survival`.
 """
 
 from __future__ import annotations
@@ -35,8 +35,8 @@ import numpy as np
 import pandas as pd
 
 from preterm_lung_sim.cohort.summary import paired_comparison
+from preterm_lung_sim.cohort.survival import Z95, kaplan_meier
 
-Z95 = 1.959963984540054
 SECONDARY = ("pressure_time_product_cmh2o_h", "time_above_8_cmh2o_s", "cpap_start_s",
              "cpap_mean_cmh2o", "cpap_max_cmh2o", "command_changes", "imposed_wob_mj_per_min",
              "leak_l_min_mean")
@@ -50,69 +50,20 @@ def _f(x: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def kaplan_meier(time_h: np.ndarray, failed: np.ndarray) -> dict[str, Any]:
-    """KM steps with 95% log(-log) bands (statsmodels), from (0, 1)."""
-    from statsmodels.duration.survfunc import SurvfuncRight
-
-    t = np.asarray(time_h, float)
-    e = np.asarray(failed, bool).astype(float)
-    out: dict[str, Any] = {"t_h": [0.0], "surviving": [1.0], "lower": [1.0], "upper": [1.0],
-                           "median_h": None, "median_ci_h": [None, None]}
-    if len(t) == 0 or not e.any():
-        return out
-    sf = SurvfuncRight(t, e)
-    s = np.asarray(sf.surv_prob, float)
-    se = np.asarray(sf.surv_prob_se, float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        loglog = np.log(-np.log(s))
-        width = Z95 * se / (s * np.abs(np.log(s)))
-        lo = np.exp(-np.exp(loglog + width))
-        hi = np.exp(-np.exp(loglog - width))
-    lo = np.where(np.isfinite(lo), lo, 0.0)
-    hi = np.where(np.isfinite(hi), hi, 1.0)
-    out["t_h"] += [float(x) for x in sf.surv_times]
-    out["surviving"] += [float(x) for x in s]
-    out["lower"] += [float(x) for x in lo]
-    out["upper"] += [float(x) for x in hi]
-    med = _f(sf.quantile(0.5))
-    out["median_h"] = med
-    if med is not None:
-        try:
-            lo_q, hi_q = sf.quantile_ci(0.5)
-            out["median_ci_h"] = [_f(lo_q), _f(hi_q)]
-        except Exception:  # noqa: BLE001 - no interval when too few events
-            pass
-    return out
+def km_endpoint(time_h: np.ndarray, failed: np.ndarray) -> dict[str, Any]:
+    """The KM endpoint of one arm (hours): steps with 95% bands, median with its interval."""
+    km = kaplan_meier(time_h, failed)
+    return {"t_h": km.t.tolist(), "surviving": km.surviving.tolist(),
+            "lower": km.lower.tolist(), "upper": km.upper.tolist(),
+            "median_h": km.quantile(0.5), "median_ci_h": list(km.median_ci)}
 
 
 def rmst(time_h: np.ndarray, failed: np.ndarray, tau_h: float) -> dict[str, float | None]:
     """Restricted mean survival time up to ``tau_h`` with its 95% interval (hours)."""
-    t = np.asarray(time_h, float)
-    e = np.asarray(failed, bool)
-    if len(t) == 0:
+    if len(time_h) == 0:
         return {"rmst_h": None, "se_h": None, "lower_h": None, "upper_h": None}
-    times = np.unique(t[e & (t <= tau_h)])
-    surv, n_risk, deaths = [], [], []
-    s = 1.0
-    for ti in times:
-        n = int(np.sum(t >= ti))
-        d = int(np.sum((t == ti) & e))
-        s *= 1.0 - d / n
-        surv.append(s)
-        n_risk.append(n)
-        deaths.append(d)
-    edges = np.concatenate([[0.0], times, [tau_h]])
-    levels = np.concatenate([[1.0], surv])
-    areas = np.diff(edges) * levels
-    total = float(np.sum(areas))
-    var = 0.0
-    for i in range(len(times)):
-        a_i = float(np.sum(areas[i + 1:]))  # area from t_i to tau
-        n, d = n_risk[i], deaths[i]
-        if n > d:
-            var += a_i * a_i * d / (n * (n - d))
-    se = math.sqrt(var)
-    return {"rmst_h": total, "se_h": se, "lower_h": total - Z95 * se, "upper_h": total + Z95 * se}
+    r = kaplan_meier(time_h, failed).restricted_mean(tau_h)
+    return {"rmst_h": r.value, "se_h": r.se, "lower_h": r.lower, "upper_h": r.upper}
 
 
 def compare(ref: pd.DataFrame, arm: pd.DataFrame) -> dict[str, Any]:
@@ -189,7 +140,7 @@ def arm_endpoints(rows: pd.DataFrame, horizon_s: float) -> dict[str, Any]:
         "not_ok": {str(k): int(v) for k, v in
                    rows.loc[rows["status"] != "ok", "status"].value_counts().items()},
         "observation": sorted(set(rows["observation"].astype(str))) if len(rows) else [],
-        "kaplan_meier": kaplan_meier(t_h, e),
+        "kaplan_meier": km_endpoint(t_h, e),
         "rmst": rmst(t_h, e, horizon_s / 3600.0),
     }
     sec: dict[str, Any] = {}
