@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -9,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from preterm_lung_sim.cli.main import main
 from preterm_lung_sim.interface.scenario import load_scenario
 from preterm_lung_sim.paper.steady_state import KEYS
 from preterm_lung_sim.runner.engine import run_scenario
@@ -17,15 +20,35 @@ REPO = Path(__file__).resolve().parents[1]
 SCRIPT = Path(sys.executable).parent / "preterm-lung"
 
 
-def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    command = [str(SCRIPT)] if SCRIPT.exists() else [sys.executable, "-m",
-                                                      "preterm_lung_sim.cli.main"]
-    return subprocess.run([*command, *args], capture_output=True, text=True, timeout=timeout,
-                          cwd=REPO)
+def cli(*args: str) -> subprocess.CompletedProcess[str]:
+    """``preterm-lung ARGS`` run by its ``main()`` in this process, from the repo root.
+
+    The same code path as the console script minus the interpreter's start-up (~3 s
+    per call: numpy, numba's cached kernels); ``test_console_script_runs_with_one_line_errors``
+    runs the installed script itself as a process."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.chdir(REPO), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # argparse: exit 2 after its usage line
+            code = exc.code if isinstance(exc.code, int) else 1
+    return subprocess.CompletedProcess(["preterm-lung", *args], code, out.getvalue(),
+                                       err.getvalue())
 
 
 def test_console_script_is_installed_in_the_venv() -> None:
     assert SCRIPT.exists(), "make setup installs preterm-lung into .venv/bin"
+
+
+def test_console_script_runs_with_one_line_errors() -> None:
+    """The installed script as a process: output, exit code 2 and one line, no traceback."""
+    ok = subprocess.run([str(SCRIPT), "simulate", "s1", "--max-hours", "0.001", "--json"],
+                        capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert ok.returncode == 0 and json.loads(ok.stdout)["scenario"] == "s1", ok.stderr
+    bad = subprocess.run([str(SCRIPT), "simulate", "s99"], capture_output=True, text=True,
+                         timeout=300, cwd=REPO)
+    assert bad.returncode == 2 and "unknown scenario 's99'" in bad.stderr
+    assert "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
 
 
 def test_steady_state_json_keys_exactly() -> None:
