@@ -7,8 +7,6 @@ test_cohort_dask.py.
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -79,16 +77,17 @@ def test_bad_cohort_files_give_one_line_errors(change, needle) -> None:
     assert "\n" not in str(err.value)
 
 
-def test_cli_bad_file_exit_2_one_line(tmp_path: Path) -> None:
+def test_cli_bad_file_exit_2_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from preterm_lung_sim.cli.main import main
+
     m = mapping()
     m["distributions"]["lung.d_f_cmh2o"] = {"type": "uniform", "low": 0.3, "high": 200.0}
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump({"/**": {"ros__parameters": m}}))
-    proc = subprocess.run([sys.executable, "-m", "preterm_lung_sim.cli.main", "cohort",
-                           str(path), "--out", str(tmp_path / "o")],
-                          capture_output=True, text=True, timeout=60, cwd=REPO)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
+    code = main(["cohort", str(path), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = err.strip().splitlines()
     assert len(lines) == 1 and "lung.d_f_cmh2o.high" in lines[0] and "(0, 100]" in lines[0]
     assert not (tmp_path / "o").exists()
 

@@ -372,12 +372,20 @@ def test_bag_view_is_analyze(bag: Path) -> None:
     (["--host", "example.org"], "not an IP address"),
     (["--port", "70000"], "outside [0, 65535]"),
 ])
-def test_cli_errors_are_one_line(args: list[str], words: str) -> None:
-    out = subprocess.run([str(VENV_PY), "-m", "preterm_lung_sim.cli.main", "monitor", *args],
-                         cwd=REPO, capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2, out.stderr
-    lines = out.stderr.strip().splitlines()
-    assert words in lines[-1] and "Traceback" not in out.stderr, out.stderr
+def test_cli_errors_are_one_line(args: list[str], words: str,
+                                capsys: pytest.CaptureFixture[str],
+                                monkeypatch: pytest.MonkeyPatch) -> None:
+    from preterm_lung_sim.cli.main import main
+
+    monkeypatch.chdir(REPO)
+    try:
+        code = main(["monitor", *args])
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert words in lines[-1] and "Traceback" not in err, err
 
 
 # ------------------------------------------------------------------ Foxglove
