@@ -374,16 +374,24 @@ def cmd_population(args: argparse.Namespace) -> int:
     print(f"trial: {spec.patients} infants x {len(spec.arms)} arms "
           f"({', '.join(f'{a.label} [{a.observation}]' for a in spec.arms)}), horizon "
           f"{spec.horizon_s / 3600:g} h -> {out}", file=sys.stderr, flush=True)
-    interrupted = False
+    saved = out / results.PARTS
     try:
+        results.prepare_output(out, spec)  # a different trial in --out: one line, exit 2
+        before = len(results.done_ids(out) & set(range(spec.n_rows)))
+        if before:
+            print(f"trial: resuming: {before} of {spec.n_rows} rows already in {saved}",
+                  file=sys.stderr, flush=True)
         stats = run_population(spec, out, scheduler=args.scheduler, n_workers=args.workers,
                                batch_size=args.batch_size,
                                progress=not args.no_progress and sys.stderr.isatty())
     except ParameterError as exc:
         raise CliError(str(exc)) from None
     except KeyboardInterrupt:
-        interrupted = True
-        stats = None
+        # Every finished batch is a complete part file; the report waits for the whole trial.
+        kept = len(results.done_ids(out) & set(range(spec.n_rows)))
+        print(f"trial: interrupted: {kept} of {spec.n_rows} rows saved in {saved} (no "
+              "report written); rerun the same command to resume", file=sys.stderr)
+        return 130
     rows = results.read_results(out)
     if len(rows):
         results.write_combined(out, rows)
@@ -402,12 +410,12 @@ def cmd_population(args: argparse.Namespace) -> int:
                   f", median TTF {med}, RMST {rmst_h}{hr}")
         print(ranking(summary))
         print(f"report: {out / 'report.html'} (also report.md, summary.json, results.parquet)")
-    if stats is not None and stats.failed_batches:
-        for line in stats.failed_batches:
-            print(f"failed batch: {line}", file=sys.stderr)
-    if interrupted:
-        print("interrupted: rerun the same command to resume", file=sys.stderr)
-        return 130
+    for line in stats.failed_batches:
+        print(f"failed batch: {line}", file=sys.stderr)
+    if len(rows) < spec.n_rows:
+        print(f"trial: {len(rows)} of {spec.n_rows} rows; rerun the same command to run "
+              "the missing ones", file=sys.stderr)
+        return 1
     return 0
 
 

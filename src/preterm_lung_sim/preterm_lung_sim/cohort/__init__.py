@@ -10,7 +10,9 @@ node and the CLI (``preterm_lung_sim.model``).
 * :mod:`engine` -- Dask LocalCluster or an existing scheduler, batches,
   Parquet parts as batches finish, resume;
 * :mod:`results` -- the output directory; :mod:`summary`, :mod:`report` --
-  survival with censoring, quantiles, Sobol indices, plots, report.md.
+  survival with censoring, quantiles, Sobol indices, plots, report.md;
+* :mod:`survival` -- the project's one Kaplan-Meier (statsmodels), with bands,
+  quantiles and RMST (trials and fit forecasts use it too).
 
 Import from the submodules (``cohort.engine.run_cohort``,
 ``cohort.spec.load_cohort``): the package itself imports nothing, so loading a

@@ -377,7 +377,6 @@ def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
     for name in batch.parameter_names:
         columns[name] = []
     arm = batch.arm_spec
-    controller = None if arm.ros else load_controller(arm.policy, dict(arm.params))
     sensor = SensorConfig(batch.sensor) if batch.sensor else None
     for pid, sample, seed, values in zip(batch.patient_ids, batch.sample_indices, batch.seeds,
                                          batch.values, strict=True):
@@ -395,6 +394,9 @@ def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
                 row = run_ros_infant(arm, batch.base_arm, sampled, batch.horizon_s, seed,
                                      sample, batch.beds, batch.sensor)
             else:
+                # A new instance per infant: a row never depends on which infants shared
+                # its batch (a rerun after a killed worker or a resume batches differently).
+                controller = load_controller(arm.policy, dict(arm.params))
                 row = run_infant(arm, controller, params, batch.horizon_s, seed, sensor,
                                  f"{batch.scenario_name}-{sample}", batch.events)
         row.update(patient_id=pid, arm=batch.arm, sample_index=sample, seed=seed,
