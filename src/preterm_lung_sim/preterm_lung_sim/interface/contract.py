@@ -200,7 +200,7 @@ SERVICES: tuple[ServiceSpec, ...] = (RESET_SERVICE, PAUSE_SERVICE)
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """A node parameter: type is 'double', 'bool', 'string' or 'choice'."""
+    """A node parameter: type is 'double', 'integer', 'bool', 'string' or 'choice'."""
 
     name: str
     type: str
@@ -217,6 +217,8 @@ class ParamSpec:
         """The allowed values as the model's one range type."""
         if self.type == "double":
             return Range(self.low, self.high, low_open=self.low_open)
+        if self.type == "integer":
+            return Range(self.low, self.high, low_open=self.low_open, kind="int")
         if self.type == "choice":
             return Range.choice(*self.choices)
         if self.type == "bool":
@@ -260,6 +262,16 @@ def to_number(value: Any) -> float | None:
 #: Samples one chunk may hold (publish_rate_hz * chunk_s): bounds the buffers.
 MAX_SAMPLES_PER_CHUNK = 100_000
 
+#: The controller's decision period (issue 16), one spec for the patient and the
+#: controllers: the controller decides, and a patient in lockstep holds for its
+#: breath_ack, only after the breaths with breath_index % N == N - 1 (the in-process
+#: loop ``control.loop.run_policy`` calls the controller on the same breaths).
+DECISION_EVERY_BREATHS = ParamSpec(
+    "decision_every_breaths", "integer", 1,
+    "lockstep decision period N: the controller decides (and the patient waits for its "
+    "breath_ack) only after every N-th breath (breath_index % N = N - 1); give the "
+    "controller the same N", 1, 1000, start_only=True)
+
 PATIENT_NODE_NAME = "patient"
 PATIENT_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("real_time_factor", "double", 1.0,
@@ -283,6 +295,7 @@ PATIENT_PARAMETERS: tuple[ParamSpec, ...] = (
               "lockstep: wall seconds breath 0 (after start or reset) waits for a ready "
               "controller (its breath_ack publisher seen and its breath reader matched); "
               "then it starts without and warns", 0.0, 3600.0),
+    DECISION_EVERY_BREATHS,
     ParamSpec("horizon_h", "double", 0.0,
               "stop integrating at this simulated time (0 = the scenario's horizon, or none)",
               0.0, 10000.0),
@@ -372,7 +385,7 @@ def markdown_tables() -> str:
     for p in PATIENT_PARAMETERS:
         default = str(p.default).lower() if isinstance(p.default, bool) else (
             p.default if p.default != "" else '""')
-        allowed = p.allowed() if p.type in ("double", "choice") else p.type
+        allowed = p.allowed() if p.type in ("double", "integer", "choice") else p.type
         when = "start only" if p.start_only else "run time"
         lines.append(f"| `{p.name}` | `{default}` | {allowed} | {p.description} ({when}) |")
     return "\n".join(lines)

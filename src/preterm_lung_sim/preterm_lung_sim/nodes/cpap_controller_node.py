@@ -9,7 +9,9 @@ is the paper's Table 5 intervention (simulations 9-14: 5 cmH2O CPAP once
 F_rec,EI < 0.9 / 0.95 / 0.97).
 
 Parameters (:data:`..interface.contract.CONTROLLER_PARAMETERS`): ``trigger_frec``
-(default 0.9, in (0, 1]), ``cpap_cmh2o`` (default 5.0, in [0, 30]);
+(default 0.9, in (0, 1]), ``cpap_cmh2o`` (default 5.0, in [0, 30]),
+``decision_every_breaths`` (:data:`..interface.contract.DECISION_EVERY_BREATHS`:
+decide and acknowledge only every N-th breath, as the patient's same parameter);
 ``use_sim_time`` is rclpy's (default false, as every ROS node; the launch
 files and ``preterm-lung trial`` set it true so log stamps are simulated time).
 Invalid values stop the node at start (exit code 2) and are rejected at run
@@ -38,7 +40,7 @@ from preterm_lung_sim.interface import contract
 from preterm_lung_sim.model.params import ParameterError
 
 from . import _qos
-from .lockstep import run_controller
+from .lockstep import declare_decision_period, is_decision_breath, run_controller
 
 SPECS = {spec.name: spec for spec in contract.CONTROLLER_PARAMETERS}
 
@@ -55,6 +57,7 @@ class CpapController(Node):
         values = {n: s.check(self.get_parameter(n).value) for n, s in SPECS.items()}
         self.trigger_frec = values["trigger_frec"]
         self.cpap_cmh2o = values["cpap_cmh2o"]
+        self.decision_every_breaths = declare_decision_period(self)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.triggered_at: float | None = None
         self.failure_logged = False
@@ -80,6 +83,8 @@ class CpapController(Node):
         return SetParametersResult(successful=True)
 
     def _on_breath(self, msg: BreathMetrics) -> None:
+        if not is_decision_breath(msg.breath_index, self.decision_every_breaths):
+            return  # decision period N > 1: the patient does not wait for this one
         try:
             self._decide(msg)
         finally:

@@ -18,6 +18,12 @@ The loop is then closed at the breath boundary whatever the wall-clock
 latency: a trial is reproducible to the bit.  The ack is sent even if your
 callback raises (the exception is logged).
 
+Decision period: with ``-p decision_every_breaths:=N`` (the contract's
+``DECISION_EVERY_BREATHS``, default 1, in [1, 1000]; start the patient with the
+same N) ``on_breath`` and the ack happen only for the breaths with
+``breath_index % N == N - 1``; the patient runs the breaths in between without
+waiting, so a round trip is paid once per N breaths (docs/trials.md, "ROS arms").
+
 Interfaces (relative names, so ``-r __ns:=/bed1`` works): subscribes
 ``breath`` (preterm_lung_msgs/BreathMetrics, the patient's profile: reliable,
 volatile, depth 100: the contract's ``BREATH_QOS``); publishes ``cpap_pressure`` and
@@ -30,6 +36,7 @@ readiness check).  ``use_sim_time`` defaults to true.
 
 from __future__ import annotations
 
+import inspect
 import os
 import signal
 import threading
@@ -37,12 +44,14 @@ from collections.abc import Callable
 from typing import Any
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, UInt32
 
 from preterm_lung_msgs.msg import BreathMetrics
+from preterm_lung_sim.interface import contract
 
 from . import _qos
 from ._startup import create_node, init_rclpy
@@ -56,6 +65,7 @@ class LockstepController(Node):
         overrides = getattr(self, "_parameter_overrides", {})
         if "use_sim_time" not in overrides:
             self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+        self.decision_every_breaths = declare_decision_period(self)
         self.breaths_seen = 0
         self.commands_sent = 0
         self.cpap_pub = self.create_publisher(Float64, "cpap_pressure", _qos.COMMAND_QOS)
@@ -86,6 +96,8 @@ class LockstepController(Node):
     # ---------------------------------------------------------------- internal
     def _on_breath_msg(self, msg: BreathMetrics) -> None:
         self.breaths_seen += 1
+        if not is_decision_breath(msg.breath_index, self.decision_every_breaths):
+            return  # the patient does not wait for this one
         try:
             self.on_breath(msg)
         except Exception as exc:  # noqa: BLE001 - a user callback must not stop the acks
@@ -94,20 +106,67 @@ class LockstepController(Node):
             self.ack_pub.publish(UInt32(data=msg.breath_index))
 
 
-def make_executor() -> Any:
-    """The controller's executor: single-threaded, or rclpy's EventsExecutor on request.
+def declare_decision_period(node: Node) -> int:
+    """Declare (or read) ``decision_every_breaths`` (the contract's one spec; read only).
 
-    Default: SingleThreadedExecutor (measured no slower here); ``PRETERM_CONTROLLER_EXECUTOR=
-    events`` tries rclpy.experimental.EventsExecutor.
+    ParameterError (one line, exit 2 at start) for a value outside [1, 1000]."""
+    spec = contract.DECISION_EVERY_BREATHS
+    if node.has_parameter(spec.name):  # automatically declared from an override
+        value = node.get_parameter(spec.name).value
+    else:
+        overrides = getattr(node, "_parameter_overrides", {})
+        value = overrides[spec.name].value if spec.name in overrides else spec.default
+    value = spec.check(value)
+    if not node.has_parameter(spec.name):
+        node.declare_parameter(spec.name, value, ParameterDescriptor(
+            description=spec.description, read_only=True,
+            additional_constraints=f"allowed {spec.allowed()}"), ignore_override=True)
+    return int(value)
+
+
+def is_decision_breath(breath_index: int, every: int) -> bool:
+    """The controller decides on this breath (``breath_index % every == every - 1``)."""
+    return (int(breath_index) + 1) % every == 0
+
+
+EXECUTOR_ENV = "PRETERM_EXECUTOR"  # events (default) | single
+
+
+def make_executor(context: Any = None) -> Any:
+    """The executor of both ends of the lockstep loop (controllers and the patient node).
+
+    Default: rclpy's EventsExecutor (``rclpy.experimental``, C++): it keeps no Python
+    wait set, so a breath costs a controller ~0.5 ms of CPU instead of ~1.3 ms, and the
+    patient's executor thread ~0.2 ms instead of ~1.1 ms, without holding the GIL the
+    simulation thread needs (docs/trials.md, "ROS arms").  ``PRETERM_EXECUTOR=single``
+    (or an rclpy without it) gives the SingleThreadedExecutor.  Callbacks that take the
+    message info must be wrapped with :func:`with_message_info`.
     """
-    if os.environ.get("PRETERM_CONTROLLER_EXECUTOR", "single") == "events":
+    if os.environ.get(EXECUTOR_ENV, "events") != "single":
         try:
             from rclpy.experimental import EventsExecutor
 
-            return EventsExecutor()
+            return EventsExecutor(context=context)
         except ImportError:
             pass
-    return SingleThreadedExecutor()
+    return SingleThreadedExecutor(context=context)
+
+
+def with_message_info(callback: Callable[[Any, Any], None]) -> Callable[..., None]:
+    """A ``(msg, info)`` subscription callback that every executor calls correctly.
+
+    rclpy's executors call a two-argument callback as ``callback(msg, info)``; the
+    EventsExecutor of rclpy 7.x (Jazzy) calls it as ``callback((msg, info))``.  The
+    wrapper takes both forms and declares two parameters, so rclpy still hands it the
+    message info.
+    """
+    def wrapper(*args: Any) -> None:
+        msg, info = args if len(args) == 2 else args[0]
+        callback(msg, info)
+
+    params = [inspect.Parameter(n, inspect.Parameter.POSITIONAL_ONLY) for n in ("msg", "info")]
+    wrapper.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+    return wrapper
 
 
 def run_controller(factory: Callable[[], Node], args: list[str] | None, tag: str,
@@ -116,6 +175,7 @@ def run_controller(factory: Callable[[], Node], args: list[str] | None, tag: str
     if not init_rclpy(args, tag):
         return 2
     node: Node | None = None
+    executor: Any = None
     stop = threading.Event()
     try:
         node = create_node(factory, tag, extra=user_errors)
@@ -133,5 +193,7 @@ def run_controller(factory: Callable[[], Node], args: list[str] | None, tag: str
         return 0
     finally:
         if node is not None:
+            if executor is not None:
+                executor.remove_node(node)  # before destroying it (EventsExecutor callbacks)
             node.destroy_node()
         rclpy.try_shutdown()

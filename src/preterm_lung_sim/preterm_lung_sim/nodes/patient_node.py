@@ -27,7 +27,6 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy, qos_policy_name_from_kind
@@ -53,6 +52,7 @@ from ._startup import (
     scenario_label,
     spin_in_thread,
 )
+from .lockstep import make_executor, with_message_info
 
 GIL_SWITCH_S = 0.0005  # let the executor thread in quickly when r = 0
 
@@ -130,6 +130,7 @@ class PatientNode(Node):
         self.create_service(SetBool, c.PAUSE_SERVICE.name, self._on_pause)
 
     def _command_cb(self, name: str) -> Any:
+        @with_message_info  # any executor (lockstep.make_executor)
         def callback(msg: Float64, info: Any) -> None:
             # a latched publisher reaches both readers: take each sample once
             key = (name, int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0)
@@ -287,6 +288,7 @@ def main(args: list[str] | None = None) -> int:
         return 2
     node: PatientNode | None = None
     thread: threading.Thread | None = None
+    executor: Any = None
     try:
         node = create_node(lambda: PatientNode(argv=args), "patient", (RecordingError,),
                            probe=c.PATIENT_NODE_NAME)
@@ -298,7 +300,7 @@ def main(args: list[str] | None = None) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: runner.stop_from_signal())
         sys.setswitchinterval(GIL_SWITCH_S)
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         thread = spin_in_thread(executor, node, lambda: runner.stopped)
         s = runner.settings
@@ -318,6 +320,8 @@ def main(args: list[str] | None = None) -> int:
             if thread is not None:
                 thread.join(timeout=5.0)
             node.close()
+            if executor is not None:
+                executor.remove_node(node)  # before destroying it (EventsExecutor callbacks)
             node.destroy_node()
         rclpy.try_shutdown()
 

@@ -12,7 +12,8 @@ and drives it in the simulation thread:
   ``publish_rate_hz``; ``breaths``: one breath per step (exactly to the
   breath boundary), optionally with that breath's sampled waveforms;
 * **lockstep** -- with ``breath_sync`` and an acknowledging peer, after each
-  breath the loop holds until ``ack(index)`` for it arrives or
+  breath (each N-th with ``decision_every_breaths`` N: the controller's
+  decision period) the loop holds until ``ack(index)`` for it arrives or
   ``breath_sync_timeout_s`` passes (then it runs free until the next ack);
 * **commands** -- applied once, at the next step boundary, with a history;
 * **events and horizon** of the scenario, exactly at their simulated times;
@@ -103,6 +104,7 @@ class Settings:
     publish_clock: bool = True
     start_paused: bool = False
     breath_sync_start_timeout_s: float = 10.0
+    decision_every_breaths: int = 1
 
     @classmethod
     def from_values(cls, values: dict[str, Any]) -> Settings:
@@ -482,10 +484,21 @@ class PatientRunner:
             if len(breaths):
                 self.sink.breaths(breaths, off, None)
         self.breaths_published += len(breaths)
-        if len(breaths) and self.settings.breath_sync and not self._sync_lost \
-                and self.sink.ack_peers() > 0:  # lockstep only with a controller there
-            self._sync_pending = int(breaths[-1, 0])
-            self._sync_deadline = self._now() + self.settings.breath_sync_timeout_s
+        if len(breaths) and self.settings.breath_sync and not self._sync_lost:
+            held = self._decision_breath(breaths)
+            if held is not None and self.sink.ack_peers() > 0:  # only with a controller there
+                self._sync_pending = held
+                self._sync_deadline = self._now() + self.settings.breath_sync_timeout_s
+
+    def _decision_breath(self, breaths: np.ndarray) -> int | None:
+        """The last breath of ``breaths`` the controller decides on (``breath_index % N ==
+        N - 1``, N = ``decision_every_breaths``): lockstep holds for its ack; None: none."""
+        n = self.settings.decision_every_breaths
+        last = int(breaths[-1, 0])
+        if n == 1:
+            return last
+        held = last - (last + 1) % n
+        return held if held >= int(breaths[0, 0]) else None
 
     def _start_gate(self) -> bool:
         """True while lockstep holds breath 0 until the acknowledging peer is ready.
