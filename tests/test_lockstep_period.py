@@ -129,7 +129,7 @@ def test_message_info_callback_under_both_executors(rclpy_context: Any) -> None:
                                  start_parameter_services=False, enable_rosout=False)
         got: list[tuple[float, int]] = []
         node.create_subscription(Float64, "x", with_message_info(
-            lambda m, i: got.append((m.data, i["source_timestamp"]))), 10)
+            lambda m, i, got=got: got.append((m.data, i["source_timestamp"]))), 10)
         pub = node.create_publisher(Float64, "x", 10)
         executor.add_node(node)
         try:
@@ -141,3 +141,44 @@ def test_message_info_callback_under_both_executors(rclpy_context: Any) -> None:
         finally:
             executor.remove_node(node)
             node.destroy_node()
+
+
+# ------------------------------------------------------------------ the in-process loop
+class _Recorder:
+    """CPAP 5 the first time it sees F_rec,EI < 0.9 (device: breath 101 or later); records
+    the breaths it was called on."""
+
+    def __init__(self) -> None:
+        self.seen: list[int] = []
+
+    def reset(self, context: Any) -> None:
+        self.seen, self.on = [], False
+
+    def decide(self, obs: Any) -> Any:
+        self.seen.append(obs["breath_index"])
+        due = obs["f_rec_ei"] < 0.9 if "f_rec_ei" in obs else obs["breath_index"] >= 101
+        if not self.on and due:
+            self.on = True
+            return 5.0
+        return None
+
+
+@pytest.mark.parametrize("observation", ["truth", "device"])
+def test_run_policy_decides_on_the_same_breaths(observation: str) -> None:
+    from preterm_lung_sim.control.loop import run_policy
+    from preterm_lung_sim.interface.scenario import load_scenario
+
+    scen = load_scenario("high_cw")
+    runs = {n: (_Recorder(), n) for n in (1, 4)}
+    horizon_s = 1500.0 if observation == "truth" else 400.0  # (device: 100 Hz samples)
+    out = {n: run_policy(ctl, scen, observation, horizon_s=horizon_s, decision_every_breaths=n)
+           for n, (ctl, _) in runs.items()}
+    for n, (ctl, _) in runs.items():
+        assert ctl.seen == [k for k in range(len(out[1].breaths)) if k % n == n - 1][
+            :len(ctl.seen)] and len(ctl.seen) >= 300 // n
+    on1, on4 = out[1].cpap_commands[0][0], out[4].cpap_commands[0][0]
+    assert on1 <= on4 < on1 + 4 * 1.5  # the same trigger, up to N - 1 breaths later
+    if observation == "device":  # the device measured every breath either way
+        assert out[4].device_truth.keys() == out[1].device_truth.keys()
+    with pytest.raises(ParameterError, match="decision_every_breaths"):
+        run_policy(_Recorder(), scen, decision_every_breaths=0)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from preterm_lung_sim.interface.contract import DECISION_EVERY_BREATHS, is_decision_breath
 from preterm_lung_sim.interface.scenario import Scenario
 from preterm_lung_sim.model import breath_loop as bl
 from preterm_lung_sim.model.patient import SAMPLE_COLUMNS
@@ -106,13 +107,17 @@ class _DeviceFeed:
 def run_policy(controller: Any, scenario: Scenario, observation: str = "truth", *,
                seed: int = 0, sensor: SensorConfig | None = None,
                horizon_s: float | None = None, sinks: Sequence[Sink] = (),
-               keep_observations: bool = False, infant: str = "") -> LoopResult:
+               keep_observations: bool = False, infant: str = "",
+               decision_every_breaths: int = 1) -> LoopResult:
     """Close ``controller`` around ``scenario`` breath by breath (see the module docstring).
 
     :param observation: ``truth`` (the model's breath fields) or ``device``.
     :param seed: the infant's seed (device noise and leak episodes).
     :param horizon_s: override the scenario's horizon.
+    :param decision_every_breaths: the decision period N of a lockstep trial: the
+        controller is called only on breaths with breath_index % N == N - 1.
     """
+    every = DECISION_EVERY_BREATHS.check(decision_every_breaths)
     if observation not in OBSERVATION_MODES:
         raise PolicyParameterError(f"observation = {observation!r}: must be one of "
                                    f"{', '.join(OBSERVATION_MODES)}")
@@ -151,13 +156,24 @@ def run_policy(controller: Any, scenario: Scenario, observation: str = "truth", 
                 feed.keep(step)
 
     engine.sinks.append(_Keep())
-    result.outcome = engine.run(decide)
+    result.outcome = engine.run(decide if every == 1 else _every(decide, every, feed))
     result.breaths = collector.metrics
     if feed is not None and feed.n:
         result.device_truth = {"leak_l_min_mean": feed.leak_sum / feed.n,
                                "mouth_open_fraction": feed.open_sum / feed.n}
         result.wob_mj_total = feed.wob_sum
     return result
+
+
+def _every(decide: Any, every: int, feed: _DeviceFeed | None) -> Any:
+    """``decide`` on every ``every``-th breath only (the device still measures each one)."""
+    def period(step: Step, eng: Engine) -> dict[str, float] | None:
+        if is_decision_breath(int(step.breaths.item(-1, bl.M_INDEX)), every):
+            return decide(step, eng)
+        if feed is not None:
+            feed.observe(step, eng)
+        return None
+    return period
 
 
 def ttf_s(result: LoopResult) -> float | None:

@@ -272,6 +272,11 @@ DECISION_EVERY_BREATHS = ParamSpec(
     "breath_ack) only after every N-th breath (breath_index % N = N - 1); give the "
     "controller the same N", 1, 1000, start_only=True)
 
+
+def is_decision_breath(breath_index: int, every: int) -> bool:
+    """The controller decides on this breath: ``breath_index % every == every - 1``."""
+    return (int(breath_index) + 1) % every == 0
+
 PATIENT_NODE_NAME = "patient"
 PATIENT_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("real_time_factor", "double", 1.0,

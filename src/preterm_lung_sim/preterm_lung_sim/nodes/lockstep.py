@@ -52,6 +52,7 @@ from std_msgs.msg import Float64, UInt32
 
 from preterm_lung_msgs.msg import BreathMetrics
 from preterm_lung_sim.interface import contract
+from preterm_lung_sim.interface.contract import is_decision_breath
 
 from . import _qos
 from ._startup import create_node, init_rclpy
@@ -122,11 +123,6 @@ def declare_decision_period(node: Node) -> int:
             description=spec.description, read_only=True,
             additional_constraints=f"allowed {spec.allowed()}"), ignore_override=True)
     return int(value)
-
-
-def is_decision_breath(breath_index: int, every: int) -> bool:
-    """The controller decides on this breath (``breath_index % every == every - 1``)."""
-    return (int(breath_index) + 1) % every == 0
 
 
 EXECUTOR_ENV = "PRETERM_EXECUTOR"  # events (default) | single

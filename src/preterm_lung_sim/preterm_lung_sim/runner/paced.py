@@ -495,9 +495,7 @@ class PatientRunner:
         N - 1``, N = ``decision_every_breaths``): lockstep holds for its ack; None: none."""
         n = self.settings.decision_every_breaths
         last = int(breaths[-1, 0])
-        if n == 1:
-            return last
-        held = last - (last + 1) % n
+        held = last - (last + 1) % n  # the last k <= last with is_decision_breath(k, n)
         return held if held >= int(breaths[0, 0]) else None
 
     def _start_gate(self) -> bool:
