@@ -8,7 +8,9 @@ Sequence (:meth:`Bed.run`):
    domain) checks that the domain is empty;
 2. the patient starts paused (``start_paused:=true``), recording to MCAP,
    ``stop_on_failure:=true``, ``breath_sync:=true`` in lockstep mode
-   (``real_time_factor:=0``) or at ``--rtf`` free-running;
+   (``real_time_factor:=0``) or at ``--rtf`` free-running; with a decision
+   period N (``BedConfig.decision_every_breaths``) patient and controller both get
+   ``-p decision_every_breaths:=N``;
 3. the controller command starts with ``--ros-args -p use_sim_time:=true``
    and the scenario's controller parameters appended;
 4. *ready* = a publisher on ``cpap_pressure``, ``larynx_resistance`` or
@@ -122,6 +124,7 @@ class BedConfig:
     sensor: dict[str, Any] = field(default_factory=dict)  # sensors.SENSOR_PARAMETERS overrides
     seed: int = 0  # the sensor node's seed (device noise, leak episodes)
     die_with_parent: bool = False  # Linux: the bed's processes get SIGTERM if the trial dies
+    decision_every_breaths: int = 1  # lockstep decision period N (patient and controller)
 
     @property
     def device_on(self) -> bool:
@@ -342,6 +345,8 @@ class Bed:
                 "-p", "start_paused:=true", "-p", f"record_path:={bag}"]
         if self.config.breath_waveforms or self.config.observation == "device":
             argv += ["-p", "breath_waveforms:=true"]
+        if self.config.decision_every_breaths != 1:
+            argv += ["-p", f"decision_every_breaths:={int(self.config.decision_every_breaths)}"]
         if self.config.device_on:  # the device node sits between patient and controller
             for name in DEVICE_TOPICS:
                 argv += ["-r", f"{name}:={DEVICE_PREFIX}/{name}"]
@@ -363,6 +368,8 @@ class Bed:
 
     def controller_argv(self) -> list[str]:
         extra = ["--ros-args", "-p", "use_sim_time:=true"]
+        if self.config.decision_every_breaths != 1:  # the same N as the patient's
+            extra += ["-p", f"decision_every_breaths:={int(self.config.decision_every_breaths)}"]
         for name, value in self.scenario.controller_parameters.items():
             text = str(value).lower() if isinstance(value, bool) else str(value)
             extra += ["-p", f"{name}:={text}"]
