@@ -11,7 +11,7 @@ breath fields.  Nothing here advances a patient itself.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -52,6 +52,55 @@ def truth_observation(values: Mapping[str, Any]) -> dict[str, Any]:
         v = values[name]
         out[name] = int(v) if name == "breath_index" else bool(v) if name in _BOOL else float(v)
     return out
+
+
+#: field -> (column of the metrics row, the type its value is handed out as)
+_FIELDS: dict[str, tuple[int, type]] = {
+    name: (i, int if name == "breath_index" else bool if name in _BOOL else float)
+    for i, name in enumerate(bl.METRIC_NAMES)}
+
+
+class BreathObservation(Mapping[str, Any]):
+    """The ``truth`` observation of a step's last breath: a read-only mapping over its row.
+
+    The same keys, order, values and types as :func:`truth_observation` (what the
+    ``policy_node`` hands a controller over DDS), read from the metrics row only
+    when a controller asks for a field: building the dict of all 23 fields for
+    every breath cost more than most controllers' ``decide`` (docs/trials.md,
+    "Speed").  ``dict(obs)`` (or :meth:`to_dict`) gives that dict.
+    """
+
+    __slots__ = ("_breaths",)
+
+    def __init__(self, breaths: np.ndarray) -> None:
+        self._breaths = breaths  # (m >= 1, bl.N_MET): the observation is its last row
+
+    def __getitem__(self, name: str) -> Any:
+        column, kind = _FIELDS[name]
+        return kind(self._breaths.item(-1, column))
+
+    def get(self, name: str, default: Any = None) -> Any:
+        field_ = _FIELDS.get(name)
+        if field_ is None:
+            return default
+        return field_[1](self._breaths.item(-1, field_[0]))
+
+    def __contains__(self, name: object) -> bool:
+        return name in _FIELDS
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(bl.METRIC_NAMES)
+
+    def __len__(self) -> int:
+        return bl.N_MET
+
+    def to_dict(self) -> dict[str, Any]:
+        """The observation as a plain dict (= :func:`truth_observation` of the row)."""
+        row = self._breaths[-1].tolist()
+        return {name: kind(row[i]) for name, (i, kind) in _FIELDS.items()}
+
+    def __repr__(self) -> str:
+        return f"BreathObservation({self.to_dict()!r})"
 
 
 @dataclass
@@ -133,29 +182,40 @@ def run_policy(controller: Any, scenario: Scenario, observation: str = "truth", 
     result = LoopResult(engine.outcome())
     observations = result.observations
 
+    commands = result.commands
+
     def decide(step: Step, eng: Engine) -> dict[str, float] | None:
+        # once per breath: kept lean (docs/trials.md, "Speed")
+        obs: Mapping[str, Any]
         if feed is not None:
             obs = feed.observe(step, eng)
+            if keep_observations:
+                observations.append(obs)
         else:
-            obs = truth_observation(dict(zip(bl.METRIC_NAMES, step.breaths[-1].tolist(),
-                                             strict=True)))
-        if keep_observations:
-            observations.append(obs)
-        command = as_command(controller.decide(obs))
+            obs = BreathObservation(step.breaths)
+            if keep_observations:
+                observations.append(obs.to_dict())
+        value = controller.decide(obs)
+        if value is None:
+            return None
+        command = as_command(value)
         if command is None:
             return None
         out = command.as_engine()
-        for name, value in out.items():
+        for name, v in out.items():
             if name != "stop":
-                result.commands.append((eng.t_s, name, value))
+                commands.append((eng.t_s, name, v))
         return out
 
-    class _Keep(NullSink):
-        def step(self, step: Step, engine: Engine) -> None:
-            if feed is not None and not len(step.breaths):
-                feed.keep(step)
+    if feed is not None:
+        device_feed = feed
 
-    engine.sinks.append(_Keep())
+        class _Keep(NullSink):
+            def step(self, step: Step, engine: Engine) -> None:
+                if not len(step.breaths):
+                    device_feed.keep(step)
+
+        engine.sinks.append(_Keep())
     result.outcome = engine.run(decide if every == 1 else _every(decide, every, feed))
     result.breaths = collector.metrics
     if feed is not None and feed.n:
@@ -181,4 +241,5 @@ def ttf_s(result: LoopResult) -> float | None:
     return result.outcome.ttf_s if result.outcome.failed else None
 
 
-__all__ = ["DEVICE_CUT", "LoopResult", "run_policy", "truth_observation", "ttf_s"]
+__all__ = ["DEVICE_CUT", "BreathObservation", "LoopResult", "run_policy",
+           "truth_observation", "ttf_s"]

@@ -26,6 +26,9 @@ from .ranges import APNEA, APNEA_DURATION, COMMANDS
 #: Column names of a sample row: time, breath index, then the outputs.
 SAMPLE_COLUMNS = ("t_s", "breath_index", *eq.OUTPUT_NAMES)
 
+#: The samples of a call without sampling (never written into: zero rows).
+_NO_SAMPLES = np.empty((0, len(SAMPLE_COLUMNS)))
+
 #: Command ranges as (low, high, unit), a view of :data:`.ranges.COMMANDS` (the one
 #: definition; check through :func:`check_command`).
 COMMAND_RANGES: dict[str, tuple[float, float, str]] = {
@@ -90,7 +93,7 @@ class SolverError(RuntimeError):
     """The integrator could not advance (step too small or left the domain)."""
 
 
-@dataclass
+@dataclass(slots=True)
 class Chunk:
     """Output of one :meth:`Patient.advance` call."""
 
@@ -115,43 +118,51 @@ class Patient:
         self.constants = st.constants(self.params)
         self.state = st.initial(self.params, self.constants)
         self.vt_buf = np.zeros(self.params.breathing.rate_window_breaths)
+        # One-element views of the state's fields: ``view.item()`` reads a field as a
+        # Python number ~10x faster than ``state[0][name]`` (the loop reads a few per
+        # breath). Views into self.state: valid while the array is (update_parameters
+        # writes into it in place; only reset makes a new one).
+        self._fields = {name: self.state[name] for name in st.STATE.names or ()}
+        f = self._fields
+        self._t0, self._tau, self._status = f["t0_s"], f["tau_s"], f["status"]
 
     @property
     def y(self) -> np.ndarray:
         """The ODE state [V_dot, V_c, P_el, P_ve] (a view into :attr:`state`)."""
-        return self.state[0]["y"]  # type: ignore[no-any-return]
+        return self.state[0]["y"]
 
     def _get(self, name: str) -> Any:
-        return self.state[0][name]
+        """A scalar field of the state as a Python number (bool, int or float)."""
+        return self._fields[name].item()
 
     @property
     def t_s(self) -> float:
         """Simulated time (s)."""
-        return float(self._get("t0_s") + self._get("tau_s"))
+        return self._t0.item() + self._tau.item()
 
     @property
     def breath_index(self) -> int:
-        return int(self._get("breath"))
+        return self._get("breath")
 
     @property
     def failed(self) -> bool:
-        return bool(self._get("failed"))
+        return self._get("failed")
 
     @property
     def failure_time_s(self) -> float | None:
-        return float(self._get("failure_time_s")) if self.failed else None
+        return self._get("failure_time_s") if self.failed else None
 
     @property
     def cpap_triggered(self) -> bool:
-        return bool(self._get("cpap_on"))
+        return self._get("cpap_on")
 
     @property
     def p_ao_cmh2o(self) -> float:
-        return float(self._get("p_ao_cmh2o"))
+        return self._get("p_ao_cmh2o")
 
     @property
     def larynx_resistance_cmh2o_s_l(self) -> float:
-        return float(self._get("r_u_m_e_cmh2o_s_ml") * units.PER_ML_TO_PER_L)
+        return self._get("r_u_m_e_cmh2o_s_ml") * units.PER_ML_TO_PER_L
 
     # --------------------------------------------------------------- commands
     def set_airway_opening_pressure(self, p_ao_cmh2o: float) -> None:
@@ -245,30 +256,34 @@ class Patient:
         completed breaths (``max_breaths=1``: exactly at the next breath
         boundary, or at ``duration_s`` if that comes first).
         """
-        t_target = self.t_s + duration_s
-        n_samples = int(math.ceil(duration_s / sample_period_s)) + 2 if sample_period_s > 0 else 0
+        t_target = self._t0.item() + self._tau.item() + duration_s  # = self.t_s + duration_s
         n_breaths = int(math.ceil(duration_s / bl.PERIOD_MIN_S)) + 2
         if max_breaths is not None:
             n_breaths = min(n_breaths, max(1, int(max_breaths)))
-        samples = np.empty((n_samples, len(SAMPLE_COLUMNS)))
-        metrics = np.empty((n_breaths, bl.N_MET))
+        metrics = np.empty((n_breaths, bl.N_MET))  # new arrays each call: a Chunk is kept
+        if sample_period_s > 0:
+            n_samples = int(math.ceil(duration_s / sample_period_s)) + 2
+            samples = np.empty((n_samples, len(SAMPLE_COLUMNS)))
+        else:  # nothing is written into it: one shared empty array
+            n_samples, samples = 0, _NO_SAMPLES
         n_s, n_b = bl.advance(t_target, self.constants, self.state, self.vt_buf,
                               sample_period_s, samples, metrics, stop_on_failure)
-        self._check_status()
-        return Chunk(samples=samples[:n_s], breaths=metrics[:n_b])
+        if self._status.item() != ig.OK:
+            self._check_status()
+        return Chunk(samples if n_s == n_samples else samples[:n_s],
+                     metrics if n_b == n_breaths else metrics[:n_b])
 
     def run_breaths(self, max_breaths: int, stop_on_failure: bool = True,
                     max_time_s: float = math.inf) -> np.ndarray:
         """Integrate up to ``max_breaths`` whole breaths (no samples); return metrics."""
         metrics = np.empty((max_breaths, bl.N_MET))
-        samples = np.empty((0, len(SAMPLE_COLUMNS)))
         _, n_b = bl.advance(max_time_s, self.constants, self.state, self.vt_buf, 0.0,
-                            samples, metrics, stop_on_failure)
+                            _NO_SAMPLES, metrics, stop_on_failure)
         self._check_status()
         return metrics[:n_b]
 
     def _check_status(self) -> None:
-        status = int(self._get("status"))
+        status = self._status.item()
         if status != ig.OK:
             self.state[0]["status"] = ig.OK
             what = ("step size underflow" if status == ig.STEP_TOO_SMALL

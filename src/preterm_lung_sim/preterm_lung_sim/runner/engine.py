@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -115,9 +115,12 @@ class Change:
         return out
 
 
-@dataclass(frozen=True)
-class Step:
-    """What one step produced (arrays are the patient's; copy to keep)."""
+class Step(NamedTuple):
+    """What one step produced (arrays are the patient's; copy to keep).
+
+    Immutable; a named tuple because the loop makes one per step (one per
+    breath in process: ~4x cheaper than a frozen dataclass).
+    """
 
     samples: np.ndarray  # (n, len(SAMPLE_COLUMNS)); t_s column is patient time
     breaths: np.ndarray  # (m, bl.N_MET)
@@ -237,7 +240,7 @@ class Engine:
                  stop_on_failure: bool = True, horizon_s: float | None = None) -> None:
         self.scenario = scenario
         self.sinks: list[Sink] = list(sinks)
-        self.cut = cut
+        self.cut = cut  # the property below: also sets the step's three numbers
         self.stop_on_failure = stop_on_failure
         self.horizon_s = math.inf
         self.set_horizon(horizon_s)
@@ -258,6 +261,18 @@ class Engine:
         self.breaths_done = 0
         self.failure_noted = False
         self._t = self.patient.t_s  # patient time, read once per step (only advance moves it)
+
+    @property
+    def cut(self) -> Cut:
+        """How time is cut into steps (may change between steps: the node, steady state)."""
+        return self._cut
+
+    @cut.setter
+    def cut(self, cut: Cut) -> None:
+        self._cut = cut
+        # read by every step: kept as plain attributes (a Cut is frozen)
+        self._chunk_s, self._sample_period_s = cut.chunk_s, cut.sample_period_s
+        self._max_breaths = cut.max_breaths
 
     # ----------------------------------------------------------------- status
     @property
@@ -371,24 +386,27 @@ class Engine:
         :raises SolverError: the integrator could not advance (the run is over;
             :meth:`reset` starts again).
         """
-        patient, cut = self.patient, self.cut
+        patient = self.patient
         t = self._t
         if self._queue or self._event_times[self._next_event] <= t + TIME_EPS_S:
             self.apply_due()
-        if t >= self.horizon_s - TIME_EPS_S or (self.stop_on_failure and self.failure_noted):
+        horizon_s = self.horizon_s
+        if t >= horizon_s - TIME_EPS_S or (self.stop_on_failure and self.failure_noted):
             return None
-        stop_s = min(self._event_times[self._next_event], self.horizon_s)
-        duration = min(cut.chunk_s, stop_s - t, MAX_STEP_S)
-        chunk = patient.advance(duration, cut.sample_period_s, self.stop_on_failure,
-                                max_breaths=cut.max_breaths)
+        stop_s = min(self._event_times[self._next_event], horizon_s)
+        duration = min(self._chunk_s, stop_s - t, MAX_STEP_S)
+        chunk = patient.advance(duration, self._sample_period_s, self.stop_on_failure,
+                                self._max_breaths)
+        breaths = chunk.breaths
         t_end = self._t = patient.t_s
-        step = Step(chunk.samples, chunk.breaths, t, t_end, self.offset_s)
+        step = Step(chunk.samples, breaths, t, t_end, self.offset_s)
         newly_failed = False
-        if len(chunk.breaths):  # CPAP trigger and failure change only at a breath's end
-            self.breaths_done += len(chunk.breaths)
+        n_breaths = len(breaths)
+        if n_breaths:  # CPAP trigger and failure change only at a breath's end
+            self.breaths_done += n_breaths
             if patient.p_ao_cmh2o != self.commands[CPAP]:
-                self._model_trigger(chunk.breaths)
-            newly_failed = not self.failure_noted and bool(chunk.breaths[-1, bl.M_FAILED])
+                self._model_trigger(breaths)
+            newly_failed = not self.failure_noted and breaths.item(-1, bl.M_FAILED) != 0.0
         for sink in self.sinks:
             sink.step(step, self)
         if newly_failed:
@@ -423,8 +441,9 @@ class Engine:
     def run(self, controller: Controller | None = None,
             progress: Callable[[float], None] | None = None) -> Outcome:
         """Step until failure or the horizon (or a controller returns ``{"stop": 1}``)."""
+        step_once = self.step
         while True:
-            step = self.step()
+            step = step_once()
             if step is None:
                 return self.outcome()
             if progress is not None:
