@@ -30,6 +30,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import socket
 import threading
 import time
@@ -267,6 +268,7 @@ def run_ros_infant(arm: ArmSpec, base_arm: Any, sampled: dict[str, float], horiz
                        max_wall_s=settings.max_wall_s, observation=arm.observation,
                        sensor=dict(sensor), seed=seed, die_with_parent=True)
     bed_dir = Path(settings.out_dir) / "beds" / arm.label / str(sample)
+    shutil.rmtree(bed_dir, ignore_errors=True)  # left by a run whose row never reached disk
     bed = Bed(scenario, ControllerSpec(arm.label, arm.command), bed_dir,
               _worker_domain(settings), config, package_executable(PACKAGE, "patient_node"),
               threading.Event())
