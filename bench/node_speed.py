@@ -27,7 +27,8 @@ Starts the installed ``patient_node`` (config/high_cw.yaml, all topics at
 
 ``--baseline-rev REV`` measures every part twice in the same run, in
 alternation: the package as committed at ``--current-rev`` (default HEAD)
-and the same package with the node files (``nodes/``) taken from REV, each
+and the same package with the node files (``nodes/`` and the node's
+recording path, ``recording/``) taken from REV, each
 extracted with ``git archive`` into a temporary directory and run as the
 executables run it (``main()`` of the node module), so a before/after of a
 node change is measured under the same load.  Without it the installed
@@ -92,8 +93,13 @@ class Build:
         return [sys.executable, "-c", launcher, str(self.package_dir)]
 
 
+#: The node's own files: ``--baseline-rev`` takes these folders from the baseline revision.
+NODE_DIRS = ("nodes", "recording")
+
+
 def extract(rev: str, nodes_rev: str | None, into: Path) -> Path:
-    """``src/preterm_lung_sim/preterm_lung_sim`` at ``rev`` (with ``nodes/`` at ``nodes_rev``)."""
+    """``src/preterm_lung_sim/preterm_lung_sim`` at ``rev`` (with :data:`NODE_DIRS` at
+    ``nodes_rev``)."""
     pkg = "src/preterm_lung_sim/preterm_lung_sim"
     into.mkdir(parents=True)
     archive = subprocess.run(["git", "-C", str(REPO), "archive", rev, pkg], check=True,
@@ -101,13 +107,13 @@ def extract(rev: str, nodes_rev: str | None, into: Path) -> Path:
     subprocess.run(["tar", "-x", "-C", str(into), "--strip-components=2"], input=archive,
                    check=True)
     if nodes_rev is not None:
-        nodes = into / "preterm_lung_sim" / "nodes"
-        for f in nodes.glob("*.py"):
-            f.unlink()
-        archive = subprocess.run(["git", "-C", str(REPO), "archive", nodes_rev, f"{pkg}/nodes"],
-                                 check=True, capture_output=True).stdout
-        subprocess.run(["tar", "-x", "-C", str(into), "--strip-components=2"], input=archive,
-                       check=True)
+        for folder in NODE_DIRS:
+            for f in (into / "preterm_lung_sim" / folder).glob("*.py"):
+                f.unlink()
+            archive = subprocess.run(["git", "-C", str(REPO), "archive", nodes_rev,
+                                      f"{pkg}/{folder}"], check=True, capture_output=True).stdout
+            subprocess.run(["tar", "-x", "-C", str(into), "--strip-components=2"],
+                           input=archive, check=True)
     return into
 
 
@@ -354,7 +360,8 @@ def main() -> None:
     ap.add_argument("--parts", default="rtf0,rtf1",
                     help="comma list of rtf0, rtf1, closed_loop")
     ap.add_argument("--baseline-rev", default=None,
-                    help="also measure the node files (nodes/) of this git revision")
+                    help="also measure the node files (nodes/, recording/) of this git "
+                    "revision")
     ap.add_argument("--baseline-tree", default=None,
                     help="also measure the whole package (engine, runner, model, nodes) of "
                     "this git revision, e.g. the last main before a change")
@@ -412,6 +419,7 @@ def main() -> None:
         import shutil
 
         shutil.rmtree(scratch, ignore_errors=True)
+    result["load_average_1min_end"] = round(os.getloadavg()[0], 2)
     print(json.dumps(result))
 
 

@@ -143,3 +143,105 @@ def test_publish_without_recording_keeps_nothing() -> None:
 def test_cdr_struct_of_clock() -> None:
     packer, names = m.cdr_struct(c.CLOCK)
     assert packer.size == 12 and names == ["clock.sec", "clock.nanosec"]
+
+
+def test_clock_mask_spreads_the_allowed_clocks_and_ends_with_the_last_row() -> None:
+    assert m.clock_mask(4, False).tolist() == [False] * 4
+    assert m.clock_mask(4, True).tolist() == [True] * 4
+    assert m.clock_mask(4, True, 9).tolist() == [True] * 4
+    assert m.clock_mask(4, True, 1).tolist() == [False, False, False, True]
+    assert np.flatnonzero(m.clock_mask(100, True, 5)).tolist() == [19, 39, 59, 79, 99]
+    assert m.clock_mask(0, True, 1).tolist() == []
+
+
+def test_a_step_of_many_rows_publishes_clocks_at_the_capped_rate() -> None:
+    """clock_max_rate_hz caps clocks per wall second also when a lockstep step carries a
+    whole breath (~100 rows): before, every row of such a step published its clock."""
+    import time
+    from types import SimpleNamespace
+
+    from preterm_lung_sim.nodes.patient_node import PatientNode
+
+    node = SimpleNamespace(runner=SimpleNamespace(settings=SimpleNamespace(
+        clock_max_rate_hz=500.0)), _clock_wall=-np.inf)
+    rows = PatientNode._clock_rows  # a plain method: no ROS node needed
+    assert rows(node, 100, True) is None  # the first clock: every row
+    node._clock_wall = time.monotonic() - 0.01  # 10 ms ago at 500 Hz: 5 clocks
+    allowed = rows(node, 100, True)
+    assert allowed is not None and 5 <= allowed < 100
+    node._clock_wall = time.monotonic()
+    assert rows(node, 100, True) == 1  # at least the step's last row
+    assert rows(node, 1, True) is None and rows(node, 100, False) is None
+    node.runner.settings.clock_max_rate_hz = 0.0  # 0: one per sample
+    assert rows(node, 100, True) is None
+
+
+def _check_message_indexes(mcap_path: Path) -> int:
+    """Every MessageIndex entry points at a Message record of its channel and log time in
+    its chunk (readers seek by them); returns the number of entries checked."""
+    import struct
+
+    import zstandard
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    checked = 0
+    chunk = b""
+    with open(mcap_path, "rb") as f:
+        for record in StreamReader(f, skip_magic=False, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                chunk = (zstandard.ZstdDecompressor().decompress(
+                    record.data, max_output_size=record.uncompressed_size)
+                    if record.compression == "zstd" else record.data)
+            elif isinstance(record, MessageIndex):
+                for log_ns, offset in record.records:
+                    op, _length, channel_id, _seq, log_time = struct.unpack_from(
+                        "<BQHIQ", chunk, offset)
+                    assert (op, channel_id, log_time) == (5, record.channel_id, log_ns)
+                    checked += 1
+    return checked
+
+
+def test_kept_records_go_between_the_samples_in_publish_order(tmp_path: Path) -> None:
+    """Breaths, diagnostics and commands are kept in the samples' block (no block per
+    breath): file order = publish order, sequences consecutive, message indexes exact."""
+    pubs = publishers()
+    writer = BagWriter(tmp_path / "bag", background_flush=False)
+    for spec in c.TOPICS:
+        if spec.direction == "out" and spec.name in (*c.FLOAT_STREAMS, "state", "clock"):
+            writer.add_topic(pubs[spec.name].topic_name, spec.msg_type)
+    writer.add_topic("/bed1/breath", c.BREATH_METRICS)
+    writer.add_topic("/bed1/cpap_pressure", c.FLOAT64)
+    enc = m.SampleEncoder(pubs, writer)
+    rows = samples(600)
+    expected: list[tuple[str, bytes]] = []
+    start = 0
+    for k, n in enumerate([1, 7, 100, 3, 60, 29, 200, 200]):
+        chunk = rows[start:start + n]
+        start += n
+        before = {name: len(p.sent) for name, p in pubs.items()}
+        enc.publish(chunk, 0.0, True, None if k % 2 else 2)
+        sent = {name: p.sent[before[name]:] for name, p in pubs.items()}
+        clocks = iter(sent["clock"])
+        mask = m.clock_mask(len(chunk), True, None if k % 2 else 2)
+        for i in range(len(chunk)):
+            expected += [(name, sent[name][i]) for name in (*c.FLOAT_STREAMS, "state")]
+            if mask[i]:
+                expected.append(("clock", next(clocks)))
+        end_ns = round(chunk[-1, 0] * 1e9)
+        for topic in (["/bed1/breath"] if k % 3 else ["/bed1/breath", "/bed1/cpap_pressure"]):
+            data = b"\x00\x01\x00\x00" + bytes([k]) * 8
+            enc.keep(topic, end_ns, data)
+            expected.append((topic.rsplit("/", 1)[-1], data))
+    enc.flush()
+    writer.close()
+    got = [(topic.rsplit("/", 1)[-1], data)
+           for topic, _type, _ns, data in open_bag(tmp_path / "bag").raw_messages()]
+    assert got == expected
+    with open(tmp_path / "bag" / "bag_0.mcap", "rb") as f:
+        from mcap.reader import make_reader
+        seqs: dict[str, list[int]] = {}
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            seqs.setdefault(channel.topic, []).append(message.sequence)
+    assert all(s == list(range(len(s))) for s in seqs.values()), seqs
+    assert _check_message_indexes(tmp_path / "bag" / "bag_0.mcap") == len(expected)

@@ -181,3 +181,42 @@ def test_sinusoid_values_exact(tmp_path: Path) -> None:
             w.write_dict("/volume", i, {"data": math.sin(i)})
     values = [m.data for _, _, m in open_bag(tmp_path / "s" / "s_0.mcap").messages()]
     assert values == [math.sin(i) for i in range(100)]
+
+
+def _metadata_counts(bag_dir: Path) -> dict[str, int]:
+    info = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    return {t["topic_metadata"]["name"]: t["message_count"]
+            for t in info["topics_with_message_count"]}
+
+
+def test_metadata_yaml_refreshed_only_when_due(tmp_path: Path) -> None:
+    """Flushes rewrite metadata.yaml at the start, for a new topic, every
+    metadata_interval_s and at the end, not at every flush (a YAML dump of every
+    topic's QoS is ~5-20 ms, once a wall second it was up to 15% of a fast node)."""
+    bag_dir = tmp_path / "b"
+    w = BagWriter(bag_dir, metadata_interval_s=3600.0, background_flush=False)
+    w.add_topic("/flow", TOPIC_TYPES["/flow"])
+    w.flush()  # a new topic: written
+    assert _metadata_counts(bag_dir) == {"/flow": 0}
+    for i in range(10):
+        w.write_dict("/flow", i, {"data": float(i)})
+        w.flush()
+    assert _metadata_counts(bag_dir) == {"/flow": 0}  # not due: the counts of the start
+    w.metadata_interval_s = 0.0
+    w.flush()
+    assert _metadata_counts(bag_dir) == {"/flow": 10}
+    w.metadata_interval_s = 3600.0
+    w.write_dict("/flow", 10, {"data": 1.0})
+    w.close()  # the end: always
+    assert _metadata_counts(bag_dir) == {"/flow": 11}
+
+
+def test_metadata_yaml_text_is_safe_dump(tmp_path: Path) -> None:
+    """The fast emitter (libyaml when present) writes exactly yaml.safe_dump's text."""
+    from preterm_lung_sim.recording.bag_writer import metadata_yaml_text
+
+    _write_sample(tmp_path / "b", n=20)
+    text = (tmp_path / "b" / "metadata.yaml").read_text()
+    data = yaml.safe_load(text)
+    assert metadata_yaml_text(data) == text
+    assert text == yaml.safe_dump(data, default_flow_style=False, sort_keys=False)

@@ -7,16 +7,19 @@ the contract (``STATE_FIELDS``, ``FLOAT_STREAMS``); stamps are simulated time.
 from __future__ import annotations
 
 import struct
+import time
 from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from mcap.opcode import Opcode
 
 from preterm_lung_msgs.msg import BreathMetrics, BreathWaveform
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.model.breath_loop import METRIC_NAMES
 from preterm_lung_sim.recording import cdr
+from preterm_lung_sim.recording.mcap_writer import MESSAGE_PREFIX
 from preterm_lung_sim.runner.paced import ERROR, OK, WARN, DiagnosticReport
 
 LEVELS = {OK: DiagnosticStatus.OK, WARN: DiagnosticStatus.WARN, ERROR: DiagnosticStatus.ERROR}
@@ -58,14 +61,45 @@ def cdr_struct(msgtype: str) -> tuple[struct.Struct, list[str]]:
 NS = 1_000_000_000
 #: Sample rows buffered for the recording before they are written as one block.
 RECORD_BLOCK_ROWS = 256
+#: ... or this much wall time after the first of them (a slow run loses little on a kill).
+RECORD_BLOCK_WALL_S = 0.25
+
+
+def raw_publish(pub: Any) -> Any:
+    """The fastest way to publish serialized ``bytes`` on an rclpy publisher.
+
+    ``Publisher.publish`` checks the message's type and enters the handle's
+    context for every call (about 2 us, as long as the publish itself); its
+    handle's ``publish_raw`` is the same call without them.  The node publishes
+    on its own publishers from the simulation thread and destroys them only
+    after that loop has ended, so the guard is not needed there.  Anything else
+    (a test's fake publisher) keeps its ``publish``.
+    """
+    raw = getattr(getattr(pub, "handle", None), "publish_raw", None)
+    return raw if callable(raw) else pub.publish
+
+
+def clock_mask(n_rows: int, clock: bool, clock_rows: int | None = None) -> np.ndarray:
+    """Which of ``n_rows`` sample rows also publish the clock: none, all (``clock_rows``
+    None or >= ``n_rows``), or ``clock_rows`` spread evenly, the last row always."""
+    mask = np.zeros(n_rows, dtype=bool)
+    if not clock or n_rows == 0:
+        return mask
+    if clock_rows is None or clock_rows >= n_rows:
+        mask[:] = True
+        return mask
+    k = max(1, int(clock_rows))
+    mask[(np.arange(1, k + 1) * n_rows) // k - 1] = True
+    return mask
 
 
 class SampleEncoder:
     """Publishes sample rows as serialized CDR: the Float64 streams, ``state``, ``clock``.
 
     The hot path.  Each message is packed by a :func:`cdr_struct` and handed to
-    ``Publisher.publish`` as ``bytes`` (rclpy then publishes the serialized
-    message as is: no Python message object, no conversion, no serialisation).
+    the publisher as ``bytes`` (:func:`raw_publish`: rclpy publishes the
+    serialized message as is: no Python message object, no conversion, no
+    serialisation).
     With a recording the rows are kept and written in blocks of pre-built MCAP
     records (:meth:`flush`, numpy over the block, :mod:`..recording.cdr`), the
     same bytes as published; call :meth:`flush` before writing anything else to
@@ -73,9 +107,10 @@ class SampleEncoder:
     """
 
     def __init__(self, pubs: dict[str, Any], writer: Any | None = None) -> None:
-        self._streams = [(pubs[n].publish, COLUMN[col]) for n, col in c.FLOAT_STREAMS.items()]
-        self._state = pubs["state"].publish
-        self._clock = pubs["clock"].publish
+        self._streams = [(raw_publish(pubs[n]), COLUMN[col])
+                         for n, col in c.FLOAT_STREAMS.items()]
+        self._state = raw_publish(pubs["state"])
+        self._clock = raw_publish(pubs["clock"])
         self.float_struct, names = cdr_struct(c.FLOAT64)
         if names != ["data"]:
             raise ValueError(f"{c.FLOAT64} fields {names}")
@@ -93,29 +128,59 @@ class SampleEncoder:
                           for i, n in enumerate(c.FLOAT_STREAMS)),
                         ("state", pubs["state"].topic_name, c.RESPIRATORY_STATE),
                         ("clock", pubs["clock"].topic_name, c.CLOCK))
-        self._pending: list[tuple[np.ndarray, float, bool]] = []
+        #: kept for the recording, in publish order: (rows, offset, clock mask) of samples,
+        #: (topic, log ns, bytes) of single messages (:meth:`keep`)
+        self._pending: list[Any] = []
         self._pending_rows = 0
+        self._pending_since = 0.0
 
-    def publish(self, rows: np.ndarray, offset_s: float, clock: bool) -> None:
-        """Publish the rows (and keep them for the recording, if any)."""
+    def publish(self, rows: np.ndarray, offset_s: float, clock: bool,
+                clock_rows: int | None = None) -> None:
+        """Publish the rows (and keep them for the recording, if any).
+
+        ``clock``: also publish the clock, with every row, or with ``clock_rows``
+        of them spread evenly and ending with the last row (the wall-rate cap
+        ``clock_max_rate_hz`` holds when one step carries a whole breath).
+        """
         fpack, spack, cpack = (self.float_struct.pack, self.state_struct.pack,
                                self.clock_struct.pack)
         streams, state, clock_pub = self._streams, self._state, self._clock
-        for row in rows.tolist():
+        mask = clock_mask(len(rows), clock, clock_rows)
+        flags = mask.tolist()
+        for row, with_clock in zip(rows.tolist(), flags, strict=True):
             sec, nsec = divmod(round((offset_s + row[0]) * 1e9), NS)
             for pub, col in streams:
                 pub(fpack(cdr.CDR_LE, row[col]))
             state(spack(cdr.CDR_LE, sec, nsec, 1, int(row[1]), *row[2:]))
-            if clock:
+            if with_clock:
                 clock_pub(cpack(cdr.CDR_LE, sec, nsec))
         if self.writer is not None:
-            self._pending.append((rows.copy(), offset_s, clock))
+            if not self._pending:
+                self._pending_since = time.monotonic()
+            self._pending.append((rows.copy(), offset_s, mask))
             self._pending_rows += len(rows)
-            if self._pending_rows >= RECORD_BLOCK_ROWS:
-                self.flush()
+            self._flush_if_due()
+
+    def keep(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Record one serialized message after the rows published so far (publish order).
+
+        Breaths, waveforms, diagnostics and applied commands go into the same
+        block as the samples around them, so a breath does not cost a block.
+        """
+        if self.writer is None:
+            return
+        if not self._pending:
+            self._pending_since = time.monotonic()
+        self._pending.append((topic, int(log_time_ns), data))
+        self._flush_if_due()
+
+    def _flush_if_due(self) -> None:
+        if self._pending_rows >= RECORD_BLOCK_ROWS or len(self._pending) >= RECORD_BLOCK_ROWS \
+                or time.monotonic() - self._pending_since >= RECORD_BLOCK_WALL_S:
+            self.flush()
 
     def flush(self) -> None:
-        """Write the kept rows as one block of MCAP records (RecordingError/OSError raise)."""
+        """Write what is kept as one block of MCAP records (RecordingError/OSError raise)."""
         if not self._pending:
             return
         pending, self._pending, self._pending_rows = self._pending, [], 0
@@ -124,17 +189,65 @@ class SampleEncoder:
         records, entries = self.block(pending)
         self.writer.write_block(records, entries)
 
-    def block(self, pending: list[tuple[np.ndarray, float, bool]]
-              ) -> tuple[bytes, dict[str, tuple[np.ndarray, np.ndarray]]]:
-        """MCAP message records of ``pending`` (rows, offset, clock) in publish order, and
-        their index (topic -> log times ns, byte offsets), for ``BagWriter.write_block``."""
+    def block(self, pending: list[Any]) -> tuple[bytes, dict[str, tuple[np.ndarray, np.ndarray]]]:
+        """MCAP message records of ``pending`` in publish order, and their index (topic ->
+        log times ns, byte offsets), for ``BagWriter.write_block``.
+
+        ``pending`` holds sample entries (rows, offset, clock mask), each row's six
+        records built with numpy, and single records (topic, log ns, CDR bytes) from
+        :meth:`keep`, placed after the rows kept before them.
+        """
+        assert self.writer is not None, "records are built only when recording"
+        kept = [p for p in pending if isinstance(p[0], np.ndarray)]
+        singles = [(sum(len(p[0]) for p in pending[:i] if isinstance(p[0], np.ndarray)), p)
+                   for i, p in enumerate(pending) if not isinstance(p[0], np.ndarray)]
+        if kept:
+            data, entries, row_start, rows_of = self._sample_block(kept)
+        else:
+            data, entries, row_start, rows_of = b"", {}, np.zeros(0, dtype=np.int64), {}
+        if not singles:
+            return data, entries
+        parts: list[bytes] = []
+        shift = np.zeros(len(row_start), dtype=np.int64)  # bytes inserted before each row
+        done, inserted = 0, 0
+        extra: dict[str, tuple[list[int], list[int]]] = {}
+        seqs: dict[str, tuple[int, int]] = {}
+        for position, (topic, log_ns, payload) in singles:
+            cut = int(row_start[position]) if position < len(row_start) else len(data)
+            parts.append(data[done:cut])
+            done = cut
+            if topic not in seqs:
+                seqs[topic] = self.writer.channel(topic)
+            channel_id, seq = seqs[topic]
+            seqs[topic] = (channel_id, seq + 1)
+            record = MESSAGE_PREFIX.pack(Opcode.MESSAGE, 22 + len(payload), channel_id,
+                                         seq, log_ns, log_ns) + payload
+            times, offsets = extra.setdefault(topic, ([], []))
+            times.append(log_ns)
+            offsets.append(cut + inserted)
+            parts.append(record)
+            inserted += len(record)
+            shift[position:] += len(record)
+        parts.append(data[done:])
+        for topic, (times_ns, offsets_b) in list(entries.items()):
+            entries[topic] = (times_ns, offsets_b + shift[rows_of[topic]])
+        for topic, (times, offsets) in extra.items():
+            entries[topic] = (np.asarray(times, dtype=np.int64),
+                              np.asarray(offsets, dtype=np.int64))
+        return b"".join(parts), entries
+
+    def _sample_block(self, pending: list[tuple[np.ndarray, float, np.ndarray]]
+                      ) -> tuple[bytes, dict[str, tuple[np.ndarray, np.ndarray]],
+                                 np.ndarray, dict[str, Any]]:
+        """The six records of every kept row (numpy over the block), their index, each
+        row's byte offset and, per topic, the rows that carry its records."""
+        assert self.writer is not None
         samples = np.concatenate([r for r, _, _ in pending])
         t_s = np.concatenate([r[:, 0] + off for r, off, _ in pending])
-        with_clock = np.concatenate([np.full(len(r), ck) for r, _, ck in pending])
+        with_clock = np.concatenate([ck for _, _, ck in pending])
         ns = np.rint(t_s * 1e9).astype(np.int64)  # = round(t * 1e9) of publish()
         dtype, starts = cdr.row_dtype_cached(tuple((k, t) for k, _, t in self.records))
         rows = np.zeros(len(samples), dtype=dtype)
-        assert self.writer is not None, "records are built only when recording"
         first: dict[str, int] = {}
         for key, topic, msgtype in self.records:
             channel_id, first[key] = self.writer.channel(topic)
@@ -152,17 +265,22 @@ class SampleEncoder:
         cdr.fill_stamp(rows, "clock", "clock", ns)
         size = dtype.itemsize
         clock_size = size - starts["clock"]
-        keep = np.ones((len(rows), size), dtype=bool)
-        keep[~with_clock, starts["clock"]:] = False  # no clock record in those rows
-        data = rows.view(np.uint8).reshape(len(rows), size)[keep].tobytes()
+        if with_clock.all():
+            data = rows.tobytes()
+        else:
+            keep = np.ones((len(rows), size), dtype=bool)
+            keep[~with_clock, starts["clock"]:] = False  # no clock record in those rows
+            data = rows.view(np.uint8).reshape(len(rows), size)[keep].tobytes()
         row_len = np.where(with_clock, size, size - clock_size)
-        row_start = np.concatenate(([0], np.cumsum(row_len)[:-1]))
+        row_start = np.concatenate(([0], np.cumsum(row_len)[:-1])).astype(np.int64)
         entries = {topic: (ns, row_start + starts[key])
                    for key, topic, _ in self.records if key != "clock"}
+        rows_of: dict[str, Any] = {topic: slice(None) for _, topic, _ in self.records}
         if with_clock.any():
-            entries[self.records[-1][1]] = (ns[with_clock],
-                                            row_start[with_clock] + starts["clock"])
-        return data, entries
+            clock_topic = self.records[-1][1]
+            entries[clock_topic] = (ns[with_clock], row_start[with_clock] + starts["clock"])
+            rows_of[clock_topic] = with_clock
+        return data, entries, row_start, rows_of
 
 
 def breath_message(row: list[float], offset_s: float) -> tuple[BreathMetrics, float]:

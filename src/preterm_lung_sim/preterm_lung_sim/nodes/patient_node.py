@@ -15,6 +15,7 @@ from . import _interrupt  # noqa: F401  (first: Ctrl-C during the imports below 
 
 # isort: split
 import dataclasses
+import math
 import os
 import signal
 import sys
@@ -115,6 +116,7 @@ class PatientNode(Node):
         self._encoder = m.SampleEncoder(
             self._pubs, self.recorder.writer if self.recorder is not None else None)
         self._seen: dict[tuple[str, int], None] = {}
+        self._clock_wall = -math.inf  # wall time of the last step that published a clock
         for name in c.COMMAND_TOPICS:  # latched and default-QoS publishers alike
             latched = SubscriptionEventCallbacks(incompatible_qos=self._volatile_commander(name))
             self.create_subscription(Float64, name, self._command_cb(name), _qos.COMMAND_QOS,
@@ -192,13 +194,10 @@ class PatientNode(Node):
     def _record(self, topic: str, t_s: float, data: bytes) -> None:
         if self.recorder is None:
             return
-        try:  # the samples kept so far first: the bag stays in time order
-            self._encoder.flush()
+        try:  # after the samples kept so far: the bag stays in publish (= time) order
+            self._encoder.keep(topic, round(t_s * 1e9), data)
         except (RecordingError, OSError) as exc:
             self._recording_failed(exc)
-            return
-        if not self.recorder.write(topic, t_s, data):
-            self._recording_failed(None)
 
     def _recording_failed(self, exc: Exception | None) -> None:
         """Disk full (or any write error): stop recording, keep the patient running."""
@@ -214,9 +213,25 @@ class PatientNode(Node):
 
     def samples(self, rows: np.ndarray, offset_s: float, clock: bool) -> None:
         try:  # publishes serialized CDR; a recording writes the same bytes in blocks
-            self._encoder.publish(rows, offset_s, clock)
+            self._encoder.publish(rows, offset_s, clock, self._clock_rows(len(rows), clock))
         except (RecordingError, OSError) as exc:
             self._recording_failed(exc)
+
+    def _clock_rows(self, n_rows: int, clock: bool) -> int | None:
+        """How many of a step's rows carry a clock (None: all).
+
+        The runner allows a clock per step at most ``clock_max_rate_hz`` per wall
+        second; a step of many rows (lockstep at real-time factor 0 takes a whole
+        breath, ~100 rows) may carry as many as that rate allows since the last
+        clock, spread over the step and ending with its last row (0 Hz: every row).
+        """
+        rate = self.runner.settings.clock_max_rate_hz
+        if not clock or n_rows <= 1 or rate <= 0.0:
+            return None
+        now = time.monotonic()
+        allowed = (now - self._clock_wall) * rate  # inf before the first clock
+        self._clock_wall = now
+        return None if allowed >= n_rows else max(1, int(allowed))
 
     def breaths(self, rows: np.ndarray, offset_s: float,
                 waveforms: list[np.ndarray] | None) -> None:

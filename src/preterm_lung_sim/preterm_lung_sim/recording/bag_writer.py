@@ -7,8 +7,12 @@ profile ``ros2``, schemas ``ros2msg``, messages ``cdr``) and
 Memory is bounded: messages go into one open chunk (at most ``chunk_size``
 bytes plus its message index, see :mod:`.mcap_writer`); only small per-chunk
 index entries accumulate.  Every ``flush_interval_s`` of wall time the open
-chunk is closed, written and ``fsync``'d, and ``metadata.yaml`` is refreshed,
-so a killed recorder loses at most that interval.
+chunk is closed, written and ``fsync``'d, so a killed recorder loses at most
+that interval.  ``metadata.yaml`` is written at the start, whenever a topic is
+added, at most every ``metadata_interval_s`` with the counts so far, and at
+the end: readers take counts and times from the MCAP file itself (its
+summary, or its chunks when a killed recorder left none), so a stale count
+in a killed bag's metadata.yaml loses nothing.
 
 A full disk (``ENOSPC``, ``EDQUOT``, ``EFBIG``) stops the recording but does
 not leave a broken file: the MCAP file is cut back to the last complete
@@ -56,6 +60,15 @@ def _library_id() -> str:
     return f"preterm_lung_sim/{__version__} (mcap-python)"
 
 
+#: libyaml's emitter when PyYAML has it (same text as ``yaml.safe_dump``, ~5x faster)
+_YAML_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+def metadata_yaml_text(data: dict[str, Any]) -> str:
+    """The text of a metadata.yaml (block style, keys in order)."""
+    return yaml.dump(data, Dumper=_YAML_DUMPER, default_flow_style=False, sort_keys=False)
+
+
 def to_metadata_record(data: dict[str, Any]) -> dict[str, str]:
     """Coerce a mapping to MCAP metadata (str values; structures as JSON)."""
     out: dict[str, str] = {}
@@ -99,6 +112,8 @@ class BagWriter:
     :param compression: ``"zstd"``, ``"lz4"`` or ``"none"`` (MCAP chunk compression).
     :param chunk_size: uncompressed chunk size threshold in bytes.
     :param flush_interval_s: wall-time interval of forced chunk close + fsync.
+    :param metadata_interval_s: wall-time interval of metadata.yaml refreshes while
+        recording (each is a YAML dump of every topic's QoS, ~5-20 ms).
     :param compression_level: zstd level (default 3).
     :param background_flush: a daemon thread flushes buffered messages once
         ``flush_interval_s`` has passed even when no further message arrives
@@ -114,12 +129,16 @@ class BagWriter:
         flush_interval_s: float = 1.0,
         compression_level: int | None = None,
         background_flush: bool = True,
+        metadata_interval_s: float = 10.0,
     ) -> None:
         if compression not in _COMPRESSION:
             raise RecordingError(f"unknown compression {compression!r} (zstd, lz4, none)")
         self.bag_dir = Path(bag_dir)
         self.compression = "" if compression == "none" else compression
         self.flush_interval_s = float(flush_interval_s)
+        self.metadata_interval_s = float(metadata_interval_s)
+        self._metadata_due = True  # metadata.yaml at the next flush (start, new topic)
+        self._metadata_written = -float("inf")
         self.mcap_path = self.bag_dir / f"{self.bag_dir.name or 'bag'}_0.mcap"
         self._topics: dict[str, _TopicInfo] = {}
         self._schemas: dict[str, int] = {}
@@ -319,6 +338,7 @@ class BagWriter:
             lambda: self._writer.register_channel(topic, MessageEncoding.CDR, schema_id, meta)
         )
         self._topics[topic] = _TopicInfo(topic, msgtype, channel_id, profiles)
+        self._metadata_due = True
 
     def _info(self, topic: str) -> _TopicInfo:
         """Topic info, auto-registering well-known patient topics."""
@@ -421,15 +441,17 @@ class BagWriter:
 
     @_locked
     def flush(self) -> None:
-        """Close the open chunk, flush and fsync the file, refresh metadata.yaml."""
+        """Close the open chunk, flush and fsync the file, refresh metadata.yaml when due."""
         if self._closed:
             return
         self._guard(self._writer.close_chunk)
         self._guard(self._stream.flush)
         self._guard(lambda: os.fsync(self._stream.fileno()))
         self._take_checkpoint()
-        self._write_metadata_yaml()
-        self._last_flush = time.monotonic()
+        now = time.monotonic()
+        if self._metadata_due or now - self._metadata_written >= self.metadata_interval_s:
+            self._write_metadata_yaml()
+        self._last_flush = now
         self._dirty = False
 
     @_locked
@@ -511,10 +533,12 @@ class BagWriter:
         """Atomically (re)write metadata.yaml."""
         target = self.bag_dir / "metadata.yaml"
         tmp = self.bag_dir / ".metadata.yaml.tmp"
-        text = yaml.safe_dump(self.metadata_dict(), default_flow_style=False, sort_keys=False)
+        text = metadata_yaml_text(self.metadata_dict())
         try:
             tmp.write_text(text, encoding="utf-8")
             os.replace(tmp, target)
+            self._metadata_due = False
+            self._metadata_written = time.monotonic()
         except OSError as exc:
             try:
                 tmp.unlink(missing_ok=True)  # no half-written temporary left behind (disk full)

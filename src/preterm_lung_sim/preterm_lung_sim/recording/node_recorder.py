@@ -2,10 +2,11 @@
 
 A bad ``record_path`` (an existing non-empty bag, a file, an unwritable
 place) is a :class:`RecordingError` at start, which the node turns into one
-line and exit 2.  A write failure later (disk full) never stops the
-patient: :meth:`NodeRecorder.write` returns False with :attr:`problem` set,
-the node reports it (log + diagnostics ERROR) and closes the recording, so
-the bag holds everything up to the failure and is readable.
+line and exit 2.  The node writes through :attr:`NodeRecorder.writer` (blocks
+of records, ``nodes._messages.SampleEncoder``).  A write failure later (disk
+full) never stops the patient: the node sets :attr:`problem`, reports it (log
++ diagnostics ERROR) and closes the recording, so the bag holds everything up
+to the failure and is readable.
 """
 
 from __future__ import annotations
@@ -64,15 +65,6 @@ class NodeRecorder:
             writer.close()
             raise
         return cls(writer, path, resolve)
-
-    def write(self, topic: str, t_s: float, data: bytes) -> bool:
-        """Write one serialised message; False (and :attr:`problem`) on a write failure."""
-        try:
-            self.writer.write_serialized(topic, round(t_s * 1e9), data)
-        except (RecordingError, OSError) as exc:
-            self.problem = f"recording to {self.path} stopped: {exc}"
-            return False
-        return True
 
     def close(self, runner: PatientRunner) -> None:
         """Command history and result records, then the summary; never raises."""
