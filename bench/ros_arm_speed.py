@@ -18,8 +18,9 @@ so both see the same load:
 * ``events_nN``: EventsExecutor with ``decision_every_breaths`` N for each further
   N of ``--periods``.
 
-Every bed's TTF is checked against the same infant in process
-(control.loop.run_policy with the same N): equal to the breath.  Then the scores:
+Every bed's TTF and CPAP onset are checked against the same infant in process
+(control.loop.run_policy with the same N): equal to the breath
+(``ttf_mismatches`` lists any difference).  Then the scores:
 ``--score-patients`` infants in process, horizon ``--score-hours``, arms threshold
 and pi, for every N: failures, RMST (mean min(TTF, horizon)), median TTF, CPAP
 onset, and the per-infant TTF change against N = 1.  Target (issue 16): ROS arms
@@ -98,7 +99,8 @@ def run_bed(scenario: Any, controller: str, domain: int, every: int, executor: s
     entry, _ = _score(result, scenario, config)
     timing = bed_rtf(out / "patient.log")
     sim, wall = timing if timing else (float("nan"), float("nan"))
-    return {"status": entry["status"], "ttf_s": entry.get("ttf_s"), "sim_s": sim,
+    return {"status": entry["status"], "ttf_s": entry.get("ttf_s"),
+            "cpap_onset_s": entry.get("cpap_onset_s"), "sim_s": sim,
             "wall_s": round(wall, 3), "rtf": round(sim / wall, 1) if wall == wall else None,
             "lockstep": result.lockstep, "load": round(load, 2),
             "fault": (result.fault.to_dict() if result.fault else None)}
@@ -116,14 +118,15 @@ def speed(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         for name, executor, every in order:
             row = run_bed(scen, args.controller, args.domain, every, executor,
                           tmp / f"{name}_{sample}")
-            ref, _ = in_process(scen, policy, every)
-            row["ttf_in_process_s"] = ref
-            row["sample"] = sample
-            if row["ttf_s"] != ref:
-                mismatches.append((name, sample, row["ttf_s"], ref))
+            ref, loop = in_process(scen, policy, every)
+            onset = next((t for t, v in loop.cpap_commands if v > 0), None)
+            row.update(ttf_in_process_s=ref, cpap_onset_in_process_s=onset, sample=sample)
+            if row["ttf_s"] != ref or row["cpap_onset_s"] != onset:
+                mismatches.append((name, sample, row["ttf_s"], ref, row["cpap_onset_s"], onset))
             rows[name].append(row)
             print(f"infant {sample} {name:>10}: {row['status']:>8} TTF {row['ttf_s']} "
-                  f"(in process {ref}), {row['sim_s']:.0f} sim s in {row['wall_s']:.2f} s "
+                  f"(in process {ref}), CPAP from {row['cpap_onset_s']} s (in process "
+                  f"{onset}), {row['sim_s']:.0f} sim s in {row['wall_s']:.2f} s "
                   f"= {row['rtf']}x per bed (load {row['load']})", flush=True)
     out: dict[str, Any] = {"patients": args.patients, "hours": args.hours,
                            "controller": args.controller, "ttf_mismatches": mismatches}
@@ -133,7 +136,8 @@ def speed(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         wall = sum(r["wall_s"] for r in rows[name])
         rtf = sim / wall
         out[f"{name}_rtf_per_bed"] = round(rtf, 1)
-        out[f"{name}_rtf_per_bed_median"] = round(statistics.median(r["rtf"] for r in rows[name]), 1)
+        out[f"{name}_rtf_per_bed_median"] = round(
+            statistics.median(r["rtf"] for r in rows[name]), 1)
         out[f"{name}_vs_baseline"] = round(rtf / base, 2)
         print(f"{name:>10}: {sim:8.0f} sim s in {wall:7.2f} wall s = {rtf:6,.0f}x per bed "
               f"({rtf / base:.2f} of the baseline; goal {GOAL_RTF:,.0f}x)")
