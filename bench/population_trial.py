@@ -20,6 +20,11 @@ run, its Dask workers import that package first), so a before/after of a speed
 change is measured under the same load; the figures of each build are summed
 over its rounds and the current/baseline ratio printed per arm.
 
+``--ros-beds N`` (in the ROS environment): also N lockstep beds of a ROS arm
+(threshold_controller, 0.5 h each): the per-bed real-time factor before (rclpy's
+SingleThreadedExecutor) and after (EventsExecutor, decision period 1 and 4) in
+alternation, as ``ros_arm_*`` keys (bench/ros_arm_speed.py; goal 1,000x per bed).
+
 Last line: JSON.
 """
 
@@ -36,6 +41,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # ros_arm_speed
 PACKAGE_PARENT = REPO / "src" / "preterm_lung_sim"  # holds the preterm_lung_sim package
 
 
@@ -156,6 +162,20 @@ def compare(args: argparse.Namespace) -> dict[str, object]:
     return out
 
 
+def ros_arm(args: argparse.Namespace) -> dict[str, object]:
+    """``--ros-beds N``: the per-bed real-time factor of a ROS arm in lockstep (N beds of
+    threshold_controller, 0.5 h each), before (SingleThreadedExecutor) and after
+    (EventsExecutor; decision period 1 and 4) in alternation: bench/ros_arm_speed.py."""
+    import ros_arm_speed
+
+    ns = argparse.Namespace(patients=args.ros_beds, hours=0.5, periods="1,4",
+                            controller="threshold_controller", domain=args.ros_domain)
+    with tempfile.TemporaryDirectory(prefix="ros_arm_") as tmp:
+        res = ros_arm_speed.speed(ns, Path(tmp))
+    res.pop("beds")
+    return {f"ros_arm_{k}": v for k, v in res.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--patients", type=int, default=200)
@@ -163,6 +183,10 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--arms", default="threshold,none,fixed,pi")
     ap.add_argument("--observation", default="truth", choices=("truth", "device"))
+    ap.add_argument("--ros-beds", type=int, default=0,
+                    help="also this many lockstep beds of a ROS arm: per-bed real-time "
+                         "factor before/after (bench/ros_arm_speed.py; needs the ROS env)")
+    ap.add_argument("--ros-domain", type=int, default=196)
     ap.add_argument("--baseline-rev", default=None,
                     help="also run the package as committed at REV, in alternation")
     ap.add_argument("--rounds", type=int, default=1,
@@ -172,6 +196,8 @@ def main() -> None:
     if args.rounds < 1:
         ap.error("--rounds must be >= 1")
     out = compare(args) if args.baseline_rev and not args.child else run_trial(args)
+    if args.ros_beds:
+        out.update(ros_arm(args))
     print(json.dumps(out))
 
 
