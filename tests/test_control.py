@@ -133,3 +133,32 @@ def test_command_stop_and_bad_return() -> None:
 
     with pytest.raises(TypeError, match="expected a Command"):
         run_policy(Bad(), load_scenario("s3"), horizon_s=5.0)
+
+
+def test_truth_observation_is_the_node_dict_read_on_demand() -> None:
+    """What run_policy hands decide() in truth mode (a BreathObservation over the row)
+    holds the keys, order, values and types of truth_observation, the policy_node's dict."""
+    from preterm_lung_sim.control.loop import BreathObservation, truth_observation
+    from preterm_lung_sim.model import breath_loop as bl
+
+    class Keep:
+        def reset(self, context: object) -> None:
+            self.seen: list[object] = []
+
+        def decide(self, obs: object) -> None:
+            self.seen.append(obs)
+
+    ctl = Keep()
+    r = run_policy(ctl, load_scenario("s3"), horizon_s=20.0, keep_observations=True)
+    assert len(ctl.seen) == len(r.breaths) == len(r.observations) == 20
+    for obs, row, kept in zip(ctl.seen, r.breaths, r.observations, strict=True):
+        assert isinstance(obs, BreathObservation)
+        node = truth_observation(dict(zip(bl.METRIC_NAMES, row.tolist(), strict=True)))
+        assert dict(obs) == obs.to_dict() == kept == node and list(obs) == list(node)
+        assert [type(obs[k]) for k in node] == [type(v) for v in node.values()]
+        assert obs == node and len(obs) == len(node) and "f_rec_ei" in obs
+        assert obs.get("no_such_field", 7) == 7 and "no_such_field" not in obs
+        with pytest.raises(KeyError):
+            obs["no_such_field"]
+        with pytest.raises(TypeError):
+            obs["f_rec_ei"] = 0.0  # type: ignore[index]

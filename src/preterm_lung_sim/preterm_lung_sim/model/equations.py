@@ -73,8 +73,15 @@ def upper_airway_terms(flow: float, c: Record, s: Record) -> tuple[float, float]
 def loop_terms(tau: float, y: np.ndarray, c: Record,
                s: Record) -> tuple[float, float, float, float, float, float, float]:
     """V_A, P_cw, P_tm, P_mus, R_s, R_c, R_u of one state (Eqs 5-13), internal units."""
-    flow, v_c, p_el = y[FLOW], y[VCOL], y[PEL]
-    v_a = lung_volume(p_el, c, s)
+    return loop_terms_at(tau, y, lung_volume(y[PEL], c, s), c, s)
+
+
+@njit(cache=True)
+def loop_terms_at(tau: float, y: np.ndarray, v_a: float, c: Record,
+                  s: Record) -> tuple[float, float, float, float, float, float, float]:
+    """:func:`loop_terms` with V_A = lung_volume(y[PEL]) already known (the integrator
+    has it from its domain check: the same number, computed once)."""
+    flow, v_c = y[FLOW], y[VCOL]
     p_cw = chest_wall_pressure(v_a + v_c, c.a_w_ml, c.b_w_ml, c.c_w_cmh2o, c.d_w_cmh2o)
     p_tm = transmural_pressure(v_c, c.v_c_max_ml, c.c_c_cmh2o, c.d_c_cmh2o)
     p_mus = muscle_pressure(tau, s.period_s, s.a_mus_cmh2o)
@@ -88,8 +95,15 @@ def loop_terms(tau: float, y: np.ndarray, c: Record,
 @njit(cache=True)
 def rhs(tau: float, y: np.ndarray, c: Record, s: Record, out: np.ndarray) -> None:
     """Right-hand side of Eq (4); ``tau`` is the time within the breath."""
+    rhs_at(tau, y, lung_volume(y[PEL], c, s), c, s, out)
+
+
+@njit(cache=True)
+def rhs_at(tau: float, y: np.ndarray, v_a: float, c: Record, s: Record,
+           out: np.ndarray) -> None:
+    """:func:`rhs` with V_A = lung_volume(y[PEL]) already known."""
     flow, p_el, p_ve = y[FLOW], y[PEL], y[PVE]
-    v_a, p_cw, p_tm, p_mus, r_s, r_c, r_u = loop_terms(tau, y, c, s)
+    _, p_cw, p_tm, p_mus, r_s, r_c, r_u = loop_terms_at(tau, y, v_a, c, s)
     c_a = alveolar_compliance_terms(p_el, c.vc_ml, c.k_per_cmh2o, s.alpha, s.gamma,
                                     s.c_f_cmh2o, s.d_f_cmh2o)[0]
     flow_a = (p_tm - p_el - p_ve) / r_s
@@ -103,8 +117,14 @@ def rhs(tau: float, y: np.ndarray, c: Record, s: Record, out: np.ndarray) -> Non
 def jacobian(tau: float, y: np.ndarray, c: Record, s: Record, jac: np.ndarray,
              dfdt: np.ndarray) -> None:
     """Analytic Jacobian d(rhs)/dy and the explicit time derivative d(rhs)/dt."""
+    jacobian_at(tau, y, lung_volume(y[PEL], c, s), c, s, jac, dfdt)
+
+
+@njit(cache=True)
+def jacobian_at(tau: float, y: np.ndarray, v_a: float, c: Record, s: Record,
+                jac: np.ndarray, dfdt: np.ndarray) -> None:
+    """:func:`jacobian` with V_A = lung_volume(y[PEL]) already known."""
     flow, v_c, p_el, p_ve = y[FLOW], y[VCOL], y[PEL], y[PVE]
-    v_a = lung_volume(p_el, c, s)
     c_a, dc_a = alveolar_compliance_terms(p_el, c.vc_ml, c.k_per_cmh2o, s.alpha, s.gamma,
                                           s.c_f_cmh2o, s.d_f_cmh2o)
     v = v_a + v_c

@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 from . import units
-from .equations import jacobian, lung_volume, rhs, upper_airway_terms
+from .equations import jacobian_at, lung_volume, rhs_at, upper_airway_terms
 from .state import FLOW, N_STATE, PEL, VCOL, Record
 
 # ---- RODAS4 coefficients (KPP Rosenbrock, method RODAS-4) ----
@@ -59,12 +59,24 @@ OK, STEP_TOO_SMALL, DOMAIN_ERROR = 0, 1, 2
 @njit(cache=True)
 def in_domain(y: np.ndarray, c: Record, s: Record) -> bool:
     """State inside the constitutive relations' domain (0 < V_c < V_c,max, V > RV)."""
+    v_a = domain_volume(y, c, s)
+    return v_a == v_a  # not NaN
+
+
+@njit(cache=True)
+def domain_volume(y: np.ndarray, c: Record, s: Record) -> float:
+    """V_A = lung_volume(y[PEL]) if ``y`` is in the domain (:func:`in_domain`), else NaN.
+
+    The integrator checks every stage and step state, then evaluates the
+    right-hand side (and the breath's extremes) there: V_A is computed once.
+    """
     for i in range(N_STATE):
         if not math.isfinite(y[i]):
-            return False
+            return math.nan
     if y[VCOL] <= 0.0 or y[VCOL] >= c.v_c_max_ml:
-        return False
-    return lung_volume(y[PEL], c, s) + y[VCOL] > c.a_w_ml
+        return math.nan
+    v_a = lung_volume(y[PEL], c, s)
+    return v_a if v_a + y[VCOL] > c.a_w_ml else math.nan
 
 
 @njit(cache=True)
@@ -152,8 +164,9 @@ def _flow_root(y0: np.ndarray, f0: np.ndarray, y1: np.ndarray, f1: np.ndarray,
 
 
 @njit(cache=True)
-def _offer_extreme(y: np.ndarray, tau: float, c: Record, s: Record) -> None:
-    v = lung_volume(y[PEL], c, s) + y[VCOL]
+def _offer_extreme(y: np.ndarray, v_a: float, tau: float, s: Record) -> None:
+    """The state ``y`` (V_A = ``v_a``) at ``tau``: a new EI or EE of the breath?"""
+    v = v_a + y[VCOL]
     if v > s.v_ei_ml:
         s.v_ei_ml = v
         s.tau_ei_s = tau
@@ -169,7 +182,12 @@ def _offer_extreme(y: np.ndarray, tau: float, c: Record, s: Record) -> None:
 @njit(cache=True)
 def total_resistance(y: np.ndarray, c: Record, s: Record) -> float:
     """R_rs = R_u + R_c + R_s (cmH2O s/L), Table 4."""
-    v_a = lung_volume(y[PEL], c, s)
+    return total_resistance_at(y, lung_volume(y[PEL], c, s), c, s)
+
+
+@njit(cache=True)
+def total_resistance_at(y: np.ndarray, v_a: float, c: Record, s: Record) -> float:
+    """:func:`total_resistance` with V_A = lung_volume(y[PEL]) known."""
     r_s = (c.r_s_d_cmh2o_s_ml * math.exp(c.k_s * (v_a - c.rv_ml) / (c.tlc_ml - c.rv_ml))
            + c.r_s_m_cmh2o_s_ml)
     ratio = c.v_c_max_ml / y[VCOL]
@@ -189,19 +207,29 @@ def accumulate(tau0: float, y0: np.ndarray, f0: np.ndarray, tau1: float,
                y1: np.ndarray, f1: np.ndarray, c: Record, s: Record,
                work: np.ndarray) -> None:
     """Update the breath's extremes with the accepted step [tau0, tau1]."""
+    accumulate_at(tau0, y0, f0, tau1, y1, lung_volume(y1[PEL], c, s), f1, c, s, work)
+
+
+@njit(cache=True)
+def accumulate_at(tau0: float, y0: np.ndarray, f0: np.ndarray, tau1: float,
+                  y1: np.ndarray, v_a1: float, f1: np.ndarray, c: Record, s: Record,
+                  work: np.ndarray) -> None:
+    """:func:`accumulate` with V_A at ``y1`` (= lung_volume(y1[PEL])) known."""
     if s.breath_steps == 0:
-        _offer_extreme(y0, tau0, c, s)
-        _offer_resistance(total_resistance(y0, c, s), s)
+        v_a0 = lung_volume(y0[PEL], c, s)
+        _offer_extreme(y0, v_a0, tau0, s)
+        _offer_resistance(total_resistance_at(y0, v_a0, c, s), s)
     s.breath_steps += 1
     h = tau1 - tau0
     if (y0[FLOW] > 0.0) != (y1[FLOW] > 0.0):
         th = _flow_root(y0, f0, y1, f1, h)
         _hermite(y0, f0, y1, f1, h, th, work)
         work[FLOW] = 0.0
-        _offer_extreme(work, tau0 + th * h, c, s)
-        _offer_resistance(total_resistance(work, c, s), s)
-    _offer_extreme(y1, tau1, c, s)
-    _offer_resistance(total_resistance(y1, c, s), s)
+        v_aw = lung_volume(work[PEL], c, s)
+        _offer_extreme(work, v_aw, tau0 + th * h, s)
+        _offer_resistance(total_resistance_at(work, v_aw, c, s), s)
+    _offer_extreme(y1, v_a1, tau1, s)
+    _offer_resistance(total_resistance_at(y1, v_a1, c, s), s)
 
 
 @njit(cache=True)
@@ -229,7 +257,9 @@ def integrate(tau0: float, tau1: float, y: np.ndarray, c: Record, s: Record) -> 
     h = s.h_s
     if not (h > 0.0):
         h = 1e-4
-    rhs(tau, y, c, s, f0)
+    v_a = lung_volume(y[PEL], c, s)  # V_A at y (then at each accepted ynew)
+    v_a_new = v_a
+    rhs_at(tau, y, v_a, c, s, f0)
     s.rhs_evaluations += 1
     rejected_last = False
     while tau < tau1:
@@ -241,7 +271,7 @@ def integrate(tau0: float, tau1: float, y: np.ndarray, c: Record, s: Record) -> 
             last = True
         else:
             h_try = h
-        jacobian(tau, y, c, s, jac, dfdt)
+        jacobian_at(tau, y, v_a, c, s, jac, dfdt)
         while True:
             ghinv = 1.0 / (h_try * _GAMMA1)
             for i in range(n):
@@ -266,10 +296,11 @@ def integrate(tau0: float, tau1: float, y: np.ndarray, c: Record, s: Record) -> 
                     for j in range(stage):
                         for i in range(n):
                             ystage[i] += _A[off + j] * k[j, i]
-                    if not in_domain(ystage, c, s):
+                    v_a_stage = domain_volume(ystage, c, s)
+                    if v_a_stage != v_a_stage:  # NaN: outside the domain
                         ok = False
                         break
-                    rhs(tau + _ALPHA[stage] * h_try, ystage, c, s, fst)
+                    rhs_at(tau + _ALPHA[stage] * h_try, ystage, v_a_stage, c, s, fst)
                     s.rhs_evaluations += 1
                 for i in range(n):
                     k[stage, i] = fst[i]
@@ -297,7 +328,8 @@ def integrate(tau0: float, tau1: float, y: np.ndarray, c: Record, s: Record) -> 
                     scale = atol + rtol * max(abs(y[i]), abs(ynew[i]))
                     err += (yerr / scale) ** 2
                 err = math.sqrt(err / n)
-                ok = in_domain(ynew, c, s) and math.isfinite(err)
+                v_a_new = domain_volume(ynew, c, s)
+                ok = v_a_new == v_a_new and math.isfinite(err)
             if ok and err <= 1.0:
                 break
             s.steps_rejected += 1
@@ -311,13 +343,14 @@ def integrate(tau0: float, tau1: float, y: np.ndarray, c: Record, s: Record) -> 
                 return DOMAIN_ERROR if not ok else STEP_TOO_SMALL
         # accepted
         tau_new = tau1 if last else tau + h_try
-        rhs(tau_new, ynew, c, s, f1)
+        rhs_at(tau_new, ynew, v_a_new, c, s, f1)
         s.rhs_evaluations += 1
-        accumulate(tau, y, f0, tau_new, ynew, f1, c, s, work)
+        accumulate_at(tau, y, f0, tau_new, ynew, v_a_new, f1, c, s, work)
         for i in range(n):
             y[i] = ynew[i]
             f0[i] = f1[i]
         tau = tau_new
+        v_a = v_a_new
         s.steps_accepted += 1
         fac = 0.9 / max(err, 1e-10) ** (1.0 / _ELO)
         fac = min(6.0, max(0.2, fac))
