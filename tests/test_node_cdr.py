@@ -155,15 +155,16 @@ def test_clock_mask_spreads_the_allowed_clocks_and_ends_with_the_last_row() -> N
 
 
 def test_a_step_of_many_rows_publishes_clocks_at_the_capped_rate() -> None:
-    """clock_max_rate_hz caps clocks per wall second also when a lockstep step carries a
-    whole breath (~100 rows): before, every row of such a step published its clock."""
+    """clock_max_rate_hz caps clocks per wall second also when a step carries many rows
+    (lockstep at r = 0: a whole breath, ~100 rows): before, every row of such a step
+    published its clock; at r = 0 a step now carries one."""
     import time
     from types import SimpleNamespace
 
     from preterm_lung_sim.nodes.patient_node import PatientNode
 
     node = SimpleNamespace(runner=SimpleNamespace(settings=SimpleNamespace(
-        clock_max_rate_hz=500.0)), _clock_wall=-np.inf)
+        clock_max_rate_hz=500.0, real_time_factor=1.0)), _clock_wall=-np.inf)
     rows = PatientNode._clock_rows  # a plain method: no ROS node needed
     assert rows(node, 100, True) is None  # the first clock: every row
     node._clock_wall = time.monotonic() - 0.01  # 10 ms ago at 500 Hz: 5 clocks
@@ -172,6 +173,9 @@ def test_a_step_of_many_rows_publishes_clocks_at_the_capped_rate() -> None:
     node._clock_wall = time.monotonic()
     assert rows(node, 100, True) == 1  # at least the step's last row
     assert rows(node, 1, True) is None and rows(node, 100, False) is None
+    node._clock_wall = -np.inf
+    node.runner.settings.real_time_factor = 0.0  # a step goes out at once: one clock
+    assert rows(node, 100, True) == 1
     node.runner.settings.clock_max_rate_hz = 0.0  # 0: one per sample
     assert rows(node, 100, True) is None
 

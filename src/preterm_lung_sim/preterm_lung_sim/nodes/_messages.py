@@ -128,7 +128,7 @@ class SampleEncoder:
                           for i, n in enumerate(c.FLOAT_STREAMS)),
                         ("state", pubs["state"].topic_name, c.RESPIRATORY_STATE),
                         ("clock", pubs["clock"].topic_name, c.CLOCK))
-        #: kept for the recording, in publish order: (rows, offset, clock mask) of samples,
+        #: kept for the recording, in publish order: (rows, offset, (clock, clock_rows)),
         #: (topic, log ns, bytes) of single messages (:meth:`keep`)
         self._pending: list[Any] = []
         self._pending_rows = 0
@@ -145,19 +145,20 @@ class SampleEncoder:
         fpack, spack, cpack = (self.float_struct.pack, self.state_struct.pack,
                                self.clock_struct.pack)
         streams, state, clock_pub = self._streams, self._state, self._clock
-        mask = clock_mask(len(rows), clock, clock_rows)
-        flags = mask.tolist()
-        for row, with_clock in zip(rows.tolist(), flags, strict=True):
+        every = clock and (clock_rows is None or clock_rows >= len(rows))
+        some = clock_mask(len(rows), True, clock_rows).tolist() if clock and not every \
+            else None
+        for i, row in enumerate(rows.tolist()):
             sec, nsec = divmod(round((offset_s + row[0]) * 1e9), NS)
             for pub, col in streams:
                 pub(fpack(cdr.CDR_LE, row[col]))
             state(spack(cdr.CDR_LE, sec, nsec, 1, int(row[1]), *row[2:]))
-            if with_clock:
+            if every or (some is not None and some[i]):
                 clock_pub(cpack(cdr.CDR_LE, sec, nsec))
         if self.writer is not None:
             if not self._pending:
                 self._pending_since = time.monotonic()
-            self._pending.append((rows.copy(), offset_s, mask))
+            self._pending.append((rows.copy(), offset_s, (clock, clock_rows)))
             self._pending_rows += len(rows)
             self._flush_if_due()
 
@@ -193,7 +194,7 @@ class SampleEncoder:
         """MCAP message records of ``pending`` in publish order, and their index (topic ->
         log times ns, byte offsets), for ``BagWriter.write_block``.
 
-        ``pending`` holds sample entries (rows, offset, clock mask), each row's six
+        ``pending`` holds sample entries (rows, offset, (clock, clock_rows)), each row's six
         records built with numpy, and single records (topic, log ns, CDR bytes) from
         :meth:`keep`, placed after the rows kept before them.
         """
@@ -236,7 +237,7 @@ class SampleEncoder:
                               np.asarray(offsets, dtype=np.int64))
         return b"".join(parts), entries
 
-    def _sample_block(self, pending: list[tuple[np.ndarray, float, np.ndarray]]
+    def _sample_block(self, pending: list[tuple[np.ndarray, float, tuple[bool, int | None]]]
                       ) -> tuple[bytes, dict[str, tuple[np.ndarray, np.ndarray]],
                                  np.ndarray, dict[str, Any]]:
         """The six records of every kept row (numpy over the block), their index, each
@@ -244,7 +245,7 @@ class SampleEncoder:
         assert self.writer is not None
         samples = np.concatenate([r for r, _, _ in pending])
         t_s = np.concatenate([r[:, 0] + off for r, off, _ in pending])
-        with_clock = np.concatenate([ck for _, _, ck in pending])
+        with_clock = np.concatenate([clock_mask(len(r), *ck) for r, _, ck in pending])
         ns = np.rint(t_s * 1e9).astype(np.int64)  # = round(t * 1e9) of publish()
         dtype, starts = cdr.row_dtype_cached(tuple((k, t) for k, _, t in self.records))
         rows = np.zeros(len(samples), dtype=dtype)

@@ -221,13 +221,19 @@ class PatientNode(Node):
         """How many of a step's rows carry a clock (None: all).
 
         The runner allows a clock per step at most ``clock_max_rate_hz`` per wall
-        second; a step of many rows (lockstep at real-time factor 0 takes a whole
-        breath, ~100 rows) may carry as many as that rate allows since the last
-        clock, spread over the step and ending with its last row (0 Hz: every row).
+        second.  A step of many rows (lockstep at real-time factor 0 takes a whole
+        breath, ~100 rows) carries one, with its last row, at real-time factor 0
+        (the rows go out at one instant: a clock per row tells a clock reader
+        nothing more, and each costs a DDS write to every ``use_sim_time`` node),
+        and at r > 0 as many as that rate allows since the last clock, spread over
+        the step and ending with its last row.  ``clock_max_rate_hz`` 0: every row.
         """
-        rate = self.runner.settings.clock_max_rate_hz
+        s = self.runner.settings
+        rate = s.clock_max_rate_hz
         if not clock or n_rows <= 1 or rate <= 0.0:
             return None
+        if s.real_time_factor == 0.0:
+            return 1
         now = time.monotonic()
         allowed = (now - self._clock_wall) * rate  # inf before the first clock
         self._clock_wall = now
