@@ -3,7 +3,7 @@
 Small cohorts of the high-C_w infant (TTF about 0.3 h, ~0.1-0.3 s of CPU per
 patient) keep the module well under a minute. TTF values are never pinned:
 a cohort row is compared with a direct run of the same parameters instead.
-The killed-worker test runs last: it restarts one of the shared workers.
+The tests that kill a worker run last but one: they restart shared workers.
 """
 
 from __future__ import annotations
@@ -340,6 +340,40 @@ def test_killed_worker_loses_no_rows(client: Any, tmp_path: Path) -> None:
         assert outcome.ttf_s == row["ttf_s"]
     else:
         assert outcome.ttf_s is None
+
+
+def test_an_infant_that_kills_its_worker_is_an_error_row(client: Any, tmp_path: Path) -> None:
+    """A controller that SIGKILLs its worker on one infant (a crash, the OOM killer): the
+    scheduler gives up on the batch (KilledWorker), the engine reruns its infants one at a
+    time; the others are rows as usual, the crashing one is a row of status error saying
+    why. Nothing is lost, nothing is written twice."""
+    from preterm_lung_sim.trial.population import (
+        ArmSpec,
+        infant_seed,
+        make_population,
+        run_population,
+    )
+
+    cohort = write_cohort(tmp_path / "c.yaml", 3, {"infant": {"scenario": "s3"}}, HIGH_CW,
+                          max_hours=0.05)
+    spec = make_population(cohort, [ArmSpec("crash", "crashing_controller:CrashOnInfant",
+                                            (("sample", 1),))])
+    scheduler = client.cluster.scheduler  # in this process (LocalCluster)
+    allowed = scheduler.allowed_failures
+    scheduler.allowed_failures = 0  # KilledWorker at the first death (default: the 4th)
+    out = tmp_path / "out"
+    try:
+        stats = run_population(spec, out, client=client, batch_size=3)
+    finally:
+        scheduler.allowed_failures = allowed
+    assert stats.complete and not stats.failed_batches
+    ids = [i for p in sorted((out / "results").glob("part-*.parquet"))
+           for i in pd.read_parquet(p)["patient_id"]]
+    assert sorted(ids) == [0, 1, 2]  # each row once
+    rows = results.read_results(out)
+    assert rows["status"].tolist() == ["ok", "error", "ok"], rows["message"].tolist()
+    assert rows.loc[1, "message"].startswith("KilledWorker: the worker process died")
+    assert rows.loc[1, "seed"] == infant_seed(cohort.seed, 1)  # the same infant, paired
 
 
 def test_existing_scheduler_and_worker_processes(client: Any, tmp_path: Path) -> None:

@@ -15,7 +15,9 @@
 * The client writes each finished batch as one Parquet part file
   (:mod:`results`), so Ctrl-C or a crash of the client loses no finished
   batch, and a rerun skips every patient already on disk. A worker process
-  that dies takes no rows with it: the scheduler reruns its tasks elsewhere.
+  that dies takes no rows with it: the scheduler reruns its tasks elsewhere;
+  a patient that kills its worker every time is a row of status ``error``
+  (:func:`_submit_all`).
 """
 
 from __future__ import annotations
@@ -143,6 +145,10 @@ def open_client(scheduler: str | None = None, n_workers: int | None = None,
         n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
         dashboard_address="127.0.0.1:8787" if dashboard else None,
         worker_dashboard_address=None, silence_logs=logging.ERROR,
+        # Without a dashboard the scheduler still serves /health on HTTP, by default on
+        # 8787 (a UserWarning when another cluster holds it): any free port instead.
+        scheduler_kwargs=None if dashboard else {"dashboard": False,
+                                                 "dashboard_address": "127.0.0.1:0"},
     )
     client = Client(cluster)
     if dashboard:
@@ -211,25 +217,57 @@ def _submit_all(client: Any, batches: Iterator[Any], spec: Any, out: Path,
 
     ``task`` and ``types`` (the row schema) default to the cohort's; the population
     trial (:mod:`preterm_lung_sim.trial.population`) passes its own.
+
+    A worker process that dies takes no rows with it: the scheduler reruns its
+    tasks elsewhere. A batch under which workers died more often than the
+    scheduler allows (``KilledWorker``: an infant that crashes its process, or
+    exhausts its memory) is rerun one infant at a time, one such task in flight
+    at once (so a crashing infant cannot take another one with it); an infant
+    that kills its worker again is a row of status ``error`` saying so
+    (``batch.lost_rows``), never a lost row.
     """
-    from distributed import as_completed
+    from distributed import KilledWorker, as_completed
 
     names = spec.parameter_names
     queue = batches
     limit = max(2, IN_FLIGHT_PER_THREAD * threads)
-    first = [client.submit(task, b, pure=False, key=_key(b))
-             for b in _take(queue, limit)]
-    futures = as_completed(first)
+    alone: list[Any] = []  # single infants to rerun after a KilledWorker, one at a time
+    second_chance: set[str] = set()  # keys of those reruns
+
+    pending: dict[str, Any] = {}  # key -> its batch
+
+    def submit(batch: Any) -> Any:
+        fut = client.submit(task, batch, pure=False, key=_key(batch))
+        pending[fut.key] = batch
+        return fut
+
+    def next_alone() -> None:
+        if alone and not second_chance:
+            fut = submit(alone.pop(0))
+            second_chance.add(fut.key)
+            futures.add(fut)
+
+    futures = as_completed([submit(b) for b in _take(queue, limit)])
     bar = tqdm(total=stats.total_rows, initial=stats.done_before, desc=spec.name,
                unit="patient", file=sys.stderr, disable=not progress, smoothing=0.1,
                dynamic_ncols=True)
     try:
         for fut in futures:
+            batch = pending.pop(fut.key)
+            rerun = fut.key in second_chance
+            second_chance.discard(fut.key)
+            columns = None
             try:
                 columns = fut.result()
-            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after 3 deaths
+            except KilledWorker:
+                if rerun:
+                    columns = batch.lost_rows(
+                        "KilledWorker: the worker process died running this infant, also "
+                        "when it ran alone (a crash or out of memory in its run)")
+                else:
+                    alone.extend(batch.one_by_one())
+            except Exception as exc:  # noqa: BLE001 - e.g. the task cannot be unpickled
                 stats.failed_batches.append(f"{fut.key}: {type(exc).__name__}: {exc}")
-                columns = None
             finally:
                 fut.release()
             if columns is not None:
@@ -240,8 +278,10 @@ def _submit_all(client: Any, batches: Iterator[Any], spec: Any, out: Path,
                 bar.update(n)
                 if on_batch is not None:
                     on_batch(stats)
-            for b in _take(queue, 1):
-                futures.add(client.submit(task, b, pure=False, key=_key(b)))
+            next_alone()
+            if not rerun:
+                for b in _take(queue, 1):
+                    futures.add(submit(b))
     except BaseException:
         with contextlib.suppress(Exception):
             client.cancel(list(futures.futures))

@@ -4,11 +4,14 @@ A batch is a plain picklable :class:`Batch`; :func:`run_batch` returns the
 result rows as a column mapping. Every patient ends as exactly one row,
 whatever happens: an inadmissible sampled parameter set (``ParameterError``)
 is status ``invalid``, an integrator failure (``SolverError``) is
-``solver_error``, anything else ``error``; the message says why.
+``solver_error``, anything else ``error``; the message says why. A patient
+whose run kills its worker process is an ``error`` row too, written by the
+engine (:meth:`Batch.lost_rows`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import socket
@@ -62,6 +65,21 @@ class Batch:
     values: tuple[tuple[float, ...], ...]
     events: tuple[Event, ...] = ()  # the arm's scenario timeline
 
+    def one_by_one(self) -> list[Batch]:
+        """A batch per patient (the engine reruns a batch so after a KilledWorker)."""
+        return [dataclasses.replace(self, patient_ids=(p,), sample_indices=(s,), values=(v,))
+                for p, s, v in zip(self.patient_ids, self.sample_indices, self.values,
+                                   strict=True)]
+
+    def lost_rows(self, message: str) -> dict[str, list[Any]]:
+        """Status ``error`` rows (with ``message``) for patients whose run never returned."""
+        rows = []
+        for _ in self.patient_ids:
+            row = _blank_row(self.max_hours)
+            row.update(status="error", message=message, wall_s=math.nan, cpu_s=math.nan)
+            rows.append(row)
+        return _columns(self, rows, worker="")
+
 
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
@@ -73,13 +91,7 @@ def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
     """One virtual patient on the one loop to failure or ``max_hours``; its outcome columns."""
     start = time.perf_counter()
     cpu_start = time.process_time()
-    nan = math.nan
-    row: dict[str, Any] = {
-        "status": "ok", "message": "", "failed": False, "censored": False, "ttf_s": nan,
-        "observed_s": nan, "horizon_s": max_hours * 3600.0, "breaths": 0,
-        "cpap_start_s": nan, "vt_start_ml": nan, "eelv_start_ml": nan, "vt_end_ml": nan,
-        "eelv_end_ml": nan,
-    }
+    row = _blank_row(max_hours)
     try:
         params = params_from_mapping(sampled, base) if sampled else base
         outcome, metrics = run_batch_of(Scenario("cohort", params, events=events),
@@ -93,7 +105,7 @@ def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
     else:
         ttf = outcome.ttf_s
         row.update(failed=ttf is not None, censored=ttf is None,
-                   ttf_s=nan if ttf is None else ttf,
+                   ttf_s=math.nan if ttf is None else ttf,
                    observed_s=outcome.simulated_s if ttf is None else ttf,
                    breaths=len(metrics), cpap_start_s=outcome.cpap_start_s)
         if len(metrics):
@@ -106,22 +118,36 @@ def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
     return row
 
 
-def run_batch(batch: Batch) -> dict[str, list[Any]]:
-    """Every patient of ``batch``; the rows as columns (sampled parameters included)."""
-    worker = f"{socket.gethostname()}:{os.getpid()}"
+def _blank_row(max_hours: float) -> dict[str, Any]:
+    """A patient's outcome columns before (or without) its run."""
+    nan = math.nan
+    return {"status": "ok", "message": "", "failed": False, "censored": False, "ttf_s": nan,
+            "observed_s": nan, "horizon_s": max_hours * 3600.0, "breaths": 0,
+            "cpap_start_s": nan, "vt_start_ml": nan, "eelv_start_ml": nan, "vt_end_ml": nan,
+            "eelv_end_ml": nan}
+
+
+def _columns(batch: Batch, rows: list[dict[str, Any]], worker: str) -> dict[str, list[Any]]:
+    """The batch's rows (outcome columns, one per patient) as columns with the ids and the
+    sampled parameters."""
     columns: dict[str, list[Any]] = {k: [] for k in RESULT_COLUMNS}
     for name in batch.parameter_names:
         columns[name] = []
-    for pid, sample, values in zip(batch.patient_ids, batch.sample_indices, batch.values,
-                                   strict=True):
-        sampled = dict(zip(batch.parameter_names, values, strict=True))
-        row = run_patient(batch.base, sampled, batch.max_hours, batch.events)
+    for row, pid, sample, values in zip(rows, batch.patient_ids, batch.sample_indices,
+                                        batch.values, strict=True):
         row.update(patient_id=pid, arm=batch.arm, sample_index=sample, worker=worker)
         for key in RESULT_COLUMNS:
             columns[key].append(row[key])
-        for name, value in sampled.items():
+        for name, value in zip(batch.parameter_names, values, strict=True):
             columns[name].append(value)
     return columns
+
+
+def run_batch(batch: Batch) -> dict[str, list[Any]]:
+    """Every patient of ``batch``; the rows as columns (sampled parameters included)."""
+    rows = [run_patient(batch.base, dict(zip(batch.parameter_names, values, strict=True)),
+                        batch.max_hours, batch.events) for values in batch.values]
+    return _columns(batch, rows, worker=f"{socket.gethostname()}:{os.getpid()}")
 
 
 def warm_up() -> float:

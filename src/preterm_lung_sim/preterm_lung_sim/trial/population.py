@@ -26,6 +26,7 @@ Row ids: ``patient_id = arm index x patients + sample index``.  Infant seed:
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import math
@@ -255,9 +256,7 @@ def run_ros_infant(arm: ArmSpec, base_arm: Any, sampled: dict[str, float], horiz
 
 
     nan = math.nan
-    row: dict[str, Any] = {k: nan for k in ROW_COLUMNS}
-    row.update(status="ok", message="", failed=False, censored=False, breaths=0,
-               command_changes=0, observation=arm.observation, horizon_s=horizon_s)
+    row = _blank_row(arm.observation, horizon_s)
     try:
         scenario = ros_scenario(base_arm, sampled, horizon_s, f"infant_{sample}")
         scenario.patient_params()  # ParameterError: an inadmissible sample
@@ -311,6 +310,18 @@ class PopBatch:
     base_arm: Any = None  # cohort.spec.Arm (ROS arms: the patient node's scenario)
     beds: BedSettings | None = None
 
+    def one_by_one(self) -> list[PopBatch]:
+        """A batch per infant (the cohort engine reruns a batch so after a KilledWorker)."""
+        return [dataclasses.replace(self, patient_ids=(p,), sample_indices=(s,), seeds=(d,),
+                                    values=(v,))
+                for p, s, d, v in zip(self.patient_ids, self.sample_indices, self.seeds,
+                                      self.values, strict=True)]
+
+    def lost_rows(self, message: str) -> dict[str, list[Any]]:
+        """Status ``error`` rows (with ``message``) for infants whose run never returned."""
+        return _columns(self, [_blank_row(self.arm_spec.observation, self.horizon_s, "error",
+                                          message) for _ in self.patient_ids], worker="")
+
 
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
@@ -338,9 +349,7 @@ def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: 
     """One infant under one controller: the outcome columns of its row."""
 
     nan = math.nan
-    row: dict[str, Any] = {k: nan for k in ROW_COLUMNS}
-    row.update(status="ok", message="", failed=False, censored=False, breaths=0,
-               command_changes=0, observation=arm.observation, horizon_s=horizon_s)
+    row = _blank_row(arm.observation, horizon_s)
     try:
         scenario = Scenario(name, params, horizon_s, events=events)
         result = run_policy(controller, scenario, arm.observation, seed=seed, sensor=sensor,
@@ -375,22 +384,17 @@ def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
     """Every infant of ``batch`` (rows as columns, sampled parameters included)."""
 
     worker = f"{socket.gethostname()}:{os.getpid()}"
-    columns: dict[str, list[Any]] = {k: [] for k in ROW_COLUMNS}
-    for name in batch.parameter_names:
-        columns[name] = []
+    rows: list[dict[str, Any]] = []
     arm = batch.arm_spec
     sensor = SensorConfig(batch.sensor) if batch.sensor else None
-    for pid, sample, seed, values in zip(batch.patient_ids, batch.sample_indices, batch.seeds,
-                                         batch.values, strict=True):
+    for sample, seed, values in zip(batch.sample_indices, batch.seeds, batch.values,
+                                    strict=True):
         start, cpu = time.perf_counter(), time.process_time()
         sampled = dict(zip(batch.parameter_names, values, strict=True))
         try:
             params = params_from_mapping({**sampled, **TRIGGER_OFF}, batch.base)
         except ParameterError as exc:
-            row: dict[str, Any] = {k: math.nan for k in ROW_COLUMNS}
-            row.update(status="invalid", message=_one_line(exc), failed=False, censored=False,
-                       breaths=0, command_changes=0, observation=arm.observation,
-                       horizon_s=batch.horizon_s)
+            row = _blank_row(arm.observation, batch.horizon_s, "invalid", _one_line(exc))
         else:
             if arm.ros and batch.beds is not None:
                 row = run_ros_infant(arm, batch.base_arm, sampled, batch.horizon_s, seed,
@@ -401,13 +405,34 @@ def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
                 controller = load_controller(arm.policy, dict(arm.params))
                 row = run_infant(arm, controller, params, batch.horizon_s, seed, sensor,
                                  f"{batch.scenario_name}-{sample}", batch.events)
+        row.update(wall_s=time.perf_counter() - start, cpu_s=time.process_time() - cpu)
+        rows.append(row)
+    return _columns(batch, rows, worker)
+
+
+def _blank_row(observation: str, horizon_s: float, status: str = "ok", message: str = "",
+               ) -> dict[str, Any]:
+    """An infant's outcome columns before (or without) its run."""
+    row: dict[str, Any] = {k: math.nan for k in ROW_COLUMNS}
+    row.update(status=status, message=message, failed=False, censored=False, breaths=0,
+               command_changes=0, observation=observation, horizon_s=horizon_s)
+    return row
+
+
+def _columns(batch: PopBatch, rows: list[dict[str, Any]], worker: str,
+             ) -> dict[str, list[Any]]:
+    """The batch's rows (one per infant) as columns, with the ids and sampled parameters."""
+    columns: dict[str, list[Any]] = {k: [] for k in ROW_COLUMNS}
+    for name in batch.parameter_names:
+        columns[name] = []
+    for row, pid, sample, seed, values in zip(rows, batch.patient_ids, batch.sample_indices,
+                                              batch.seeds, batch.values, strict=True):
         row.update(patient_id=pid, arm=batch.arm, sample_index=sample, seed=seed,
-                   worker=worker, wall_s=time.perf_counter() - start,
-                   cpu_s=time.process_time() - cpu)
+                   worker=worker)
         for key in ROW_COLUMNS:
             columns[key].append(row[key])
-        for name_, value in sampled.items():
-            columns[name_].append(value)
+        for name, value in zip(batch.parameter_names, values, strict=True):
+            columns[name].append(value)
     return columns
 
 
