@@ -22,7 +22,8 @@ and returns a :class:`Command`, a bare number (CPAP, cmH2O) or ``None`` (no
 change).  The mapping is read-only: in process a ``truth`` observation is a
 :class:`~preterm_lung_sim.control.loop.BreathObservation` (fields read from the
 breath's metrics row when asked for), over DDS and in ``device`` mode a dict;
-``dict(observation)`` is the same dict everywhere.  The command applies from the end of that breath, in process
+``dict(observation)`` is the same dict everywhere.  The command applies from
+the end of that breath, in process
 (:func:`preterm_lung_sim.control.loop.run_policy`) and over DDS (the
 ``policy_node``, in lockstep) alike.
 
