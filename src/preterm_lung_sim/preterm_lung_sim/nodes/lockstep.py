@@ -55,7 +55,7 @@ from preterm_lung_sim.interface import contract
 from preterm_lung_sim.interface.contract import is_decision_breath
 
 from . import _qos
-from ._startup import create_node, init_rclpy
+from ._startup import create_node, init_rclpy, settle
 
 
 class LockstepController(Node):
@@ -177,6 +177,7 @@ def run_controller(factory: Callable[[], Node], args: list[str] | None, tag: str
         node = create_node(factory, tag, extra=user_errors)
         if node is None:
             return 2
+        settle()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
         executor = make_executor()

@@ -51,6 +51,7 @@ from ._startup import (
     init_rclpy,
     parameter_file_warnings,
     scenario_label,
+    settle,
     spin_in_thread,
 )
 from .lockstep import make_executor, with_message_info
@@ -316,6 +317,7 @@ def main(args: list[str] | None = None) -> int:
         if node is None:
             return 2
         runner = node.runner
+        settle()
         for warning in parameter_file_warnings(node.argv, node.get_fully_qualified_name()):
             node.get_logger().warning(warning)
         for sig in (signal.SIGINT, signal.SIGTERM):
