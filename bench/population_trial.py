@@ -186,7 +186,7 @@ def main() -> None:
     ap.add_argument("--ros-beds", type=int, default=0,
                     help="also this many lockstep beds of a ROS arm: per-bed real-time "
                          "factor before/after (bench/ros_arm_speed.py; needs the ROS env)")
-    ap.add_argument("--ros-domain", type=int, default=196)
+    ap.add_argument("--ros-domain", type=int, default=205)
     ap.add_argument("--baseline-rev", default=None,
                     help="also run the package as committed at REV, in alternation")
     ap.add_argument("--rounds", type=int, default=1,

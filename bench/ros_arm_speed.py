@@ -3,7 +3,7 @@ decision period N (issue 16).
 
     scripts/with_ros_env .venv/bin/python bench/ros_arm_speed.py [--patients 4]
         [--hours 0.5] [--periods 1,2,4] [--controller threshold_controller]
-        [--score-patients 16] [--score-hours 2] [--domain 196]
+        [--score-patients 16] [--score-hours 2] [--domain 205]
 
 Infants: the first ``--patients`` of config/cohorts/high_cw_population.yaml, each
 as one bed (patient + ``ros2 run preterm_lung_sim CONTROLLER``, lockstep, breaths
@@ -12,9 +12,11 @@ seconds / wall seconds from the patient's first breath to its end (its log, as
 bench/trial_speed.py; process start-up excluded).  Builds, alternated per infant
 so both see the same load:
 
-* ``baseline``: the executor before (``PRETERM_EXECUTOR=single``: rclpy's
-  SingleThreadedExecutor in the patient and the controller), N = 1;
-* ``events``: rclpy's EventsExecutor (the default now), N = 1;
+* ``baseline``: as before (``PRETERM_EXECUTOR=single``: rclpy's
+  SingleThreadedExecutor in the patient and the controller; the patient's own
+  asynchronous publication mode), N = 1;
+* ``events``: rclpy's EventsExecutor and the bed's synchronous publication for
+  the patient (the defaults now), N = 1;
 * ``events_nN``: EventsExecutor with ``decision_every_breaths`` N for each further
   N of ``--periods``.
 
@@ -94,6 +96,8 @@ def run_bed(scenario: Any, controller: str, domain: int, every: int, executor: s
     config = BedConfig(env=env, decision_every_breaths=every)
     bed = Bed(scenario, ControllerSpec.from_command(controller, str(exe(PACKAGE, controller))),
               out, domain, config, exe(PACKAGE, "patient_node"), threading.Event())
+    if executor == "single":  # before: the patient's own publication mode (asynchronous)
+        bed.patient_env = dict  # type: ignore[method-assign]
     load = os.getloadavg()[0]
     result = bed.run()
     entry, _ = _score(result, scenario, config)
@@ -190,7 +194,7 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=0.5)
     ap.add_argument("--periods", default="1,2,4")
     ap.add_argument("--controller", default="threshold_controller")
-    ap.add_argument("--domain", type=int, default=196)
+    ap.add_argument("--domain", type=int, default=205)
     ap.add_argument("--score-patients", type=int, default=16)
     ap.add_argument("--score-hours", type=float, default=2.0)
     ap.add_argument("--no-speed", action="store_true")

@@ -296,10 +296,12 @@ class Bed:
         self.t0 = time.monotonic()
 
     # ------------------------------------------------------------- processes
-    def _start(self, argv: list[str], log_name: str) -> subprocess.Popen[bytes]:
+    def _start(self, argv: list[str], log_name: str,
+               env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
         log = open(self.dir / log_name, "wb")  # noqa: SIM115 - closed with the bed
         try:
-            proc = subprocess.Popen(argv, env=child_env(self.config.env, self.domain_id),
+            proc = subprocess.Popen(argv, env={**child_env(self.config.env, self.domain_id),
+                                               **(env or {})},
                                     stdout=log, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL, start_new_session=True,
                                     preexec_fn=_die_with_parent() if self.config.die_with_parent
@@ -351,6 +353,18 @@ class Bed:
             for name in DEVICE_TOPICS:
                 argv += ["-r", f"{name}:={DEVICE_PREFIX}/{name}"]
         return argv
+
+    def patient_env(self) -> dict[str, str]:
+        """Lockstep in breaths mode: the patient publishes synchronously (Fast DDS).
+
+        Its own default (ASYNCHRONOUS: a writer thread sends) pays off for the 100 Hz
+        streams; one breath per round trip reaches the controller ~0.1 ms sooner
+        without the hand-off (docs/trials.md, "Speed of a ROS arm")."""
+        base = self.config.env if self.config.env is not None else os.environ
+        if self.config.mode != "lockstep" or self.config.publish_mode != "breaths" \
+                or "RMW_FASTRTPS_PUBLICATION_MODE" in base:
+            return {}
+        return {"RMW_FASTRTPS_PUBLICATION_MODE": "SYNCHRONOUS"}
 
     def device_argv(self) -> list[str]:
         argv = [sys.executable, "-m", "preterm_lung_sim.trial.device_node", "--ros-args"]
@@ -411,7 +425,7 @@ class Bed:
         foreign = monitor.foreign_nodes()
         if foreign:
             result.wall_notes.append(f"domain {self.domain_id} still had nodes {foreign}")
-        patient = self._start(self.patient_argv(bag), "patient.log")
+        patient = self._start(self.patient_argv(bag), "patient.log", self.patient_env())
         try:  # started together: the patient waits paused, both import in parallel
             ctrl = self._start(self.controller_argv(), "controller.log")
         except TrialError as exc:
