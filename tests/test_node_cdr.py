@@ -137,7 +137,7 @@ def test_publish_without_recording_keeps_nothing() -> None:
     enc = m.SampleEncoder(publishers())
     enc.publish(samples(3), 0.0, clock=False)
     enc.flush()
-    assert enc.writer is None and not enc._pending
+    assert enc.writer is None and not enc.pending
 
 
 def test_cdr_struct_of_clock() -> None:

@@ -128,10 +128,13 @@ class SampleEncoder:
                           for i, n in enumerate(c.FLOAT_STREAMS)),
                         ("state", pubs["state"].topic_name, c.RESPIRATORY_STATE),
                         ("clock", pubs["clock"].topic_name, c.CLOCK))
-        #: kept for the recording, in publish order: (rows, offset, (clock, clock_rows)),
-        #: (topic, log ns, bytes) of single messages (:meth:`keep`)
-        self._pending: list[Any] = []
-        self._pending_rows = 0
+        # kept for the recording: the rows in one buffer (with each row's time offset and
+        # clock flag), single messages as (rows kept before it, topic, log ns, bytes)
+        self._rows = np.empty((0, 0))
+        self._offsets = np.empty(0)
+        self._clocks = np.zeros(0, dtype=bool)
+        self._n = 0
+        self._singles: list[tuple[int, str, int, bytes]] = []
         self._pending_since = 0.0
 
     def publish(self, rows: np.ndarray, offset_s: float, clock: bool,
@@ -156,11 +159,32 @@ class SampleEncoder:
             if every or (some is not None and some[i]):
                 clock_pub(cpack(cdr.CDR_LE, sec, nsec))
         if self.writer is not None:
-            if not self._pending:
+            k = len(rows)
+            self._reserve(k, rows.shape[1])
+            if not self.pending:
                 self._pending_since = time.monotonic()
-            self._pending.append((rows.copy(), offset_s, (clock, clock_rows)))
-            self._pending_rows += len(rows)
+            n = self._n
+            self._rows[n:n + k] = rows
+            self._offsets[n:n + k] = offset_s
+            self._clocks[n:n + k] = every if some is None else some
+            self._n = n + k
             self._flush_if_due()
+
+    @property
+    def pending(self) -> int:
+        """Rows and single messages kept for the recording, not yet written."""
+        return self._n + len(self._singles)
+
+    def _reserve(self, k: int, columns: int) -> None:
+        """Room for ``k`` more rows in the buffer (what it holds is written first)."""
+        if self._n + k <= len(self._rows) and self._rows.shape[1] == columns:
+            return
+        self.flush()
+        if k > len(self._rows) or self._rows.shape[1] != columns:
+            size = max(2 * RECORD_BLOCK_ROWS, k)
+            self._rows = np.empty((size, columns))
+            self._offsets = np.empty(size)
+            self._clocks = np.zeros(size, dtype=bool)
 
     def keep(self, topic: str, log_time_ns: int, data: bytes) -> None:
         """Record one serialized message after the rows published so far (publish order).
@@ -170,40 +194,42 @@ class SampleEncoder:
         """
         if self.writer is None:
             return
-        if not self._pending:
+        if not self.pending:
             self._pending_since = time.monotonic()
-        self._pending.append((topic, int(log_time_ns), data))
+        self._singles.append((self._n, topic, int(log_time_ns), data))
         self._flush_if_due()
 
     def _flush_if_due(self) -> None:
-        if self._pending_rows >= RECORD_BLOCK_ROWS or len(self._pending) >= RECORD_BLOCK_ROWS \
+        if self._n >= RECORD_BLOCK_ROWS or len(self._singles) >= RECORD_BLOCK_ROWS \
                 or time.monotonic() - self._pending_since >= RECORD_BLOCK_WALL_S:
             self.flush()
 
     def flush(self) -> None:
         """Write what is kept as one block of MCAP records (RecordingError/OSError raise)."""
-        if not self._pending:
+        if not self.pending:
             return
-        pending, self._pending, self._pending_rows = self._pending, [], 0
+        n, singles = self._n, self._singles
+        self._n, self._singles = 0, []
         if self.writer is None:
             return
-        records, entries = self.block(pending)
+        records, entries = self.block(self._rows[:n], self._offsets[:n], self._clocks[:n],
+                                      singles)
         self.writer.write_block(records, entries)
 
-    def block(self, pending: list[Any]) -> tuple[bytes, dict[str, tuple[np.ndarray, np.ndarray]]]:
-        """MCAP message records of ``pending`` in publish order, and their index (topic ->
-        log times ns, byte offsets), for ``BagWriter.write_block``.
+    def block(self, samples: np.ndarray, offsets: np.ndarray, with_clock: np.ndarray,
+              singles: list[tuple[int, str, int, bytes]]
+              ) -> tuple[bytes, dict[str, tuple[np.ndarray, np.ndarray]]]:
+        """MCAP message records in publish order, and their index (topic -> log times ns,
+        byte offsets), for ``BagWriter.write_block``.
 
-        ``pending`` holds sample entries (rows, offset, (clock, clock_rows)), each row's six
-        records built with numpy, and single records (topic, log ns, CDR bytes) from
-        :meth:`keep`, placed after the rows kept before them.
+        ``samples`` (rows, with each row's time offset and whether it published a clock):
+        each row's six records built with numpy; ``singles`` (rows kept before it, topic,
+        log ns, CDR bytes, from :meth:`keep`) placed after the rows kept before them.
         """
         assert self.writer is not None, "records are built only when recording"
-        kept = [p for p in pending if isinstance(p[0], np.ndarray)]
-        singles = [(sum(len(p[0]) for p in pending[:i] if isinstance(p[0], np.ndarray)), p)
-                   for i, p in enumerate(pending) if not isinstance(p[0], np.ndarray)]
-        if kept:
-            data, entries, row_start, rows_of = self._sample_block(kept)
+        if len(samples):
+            data, entries, row_start, rows_of = self._sample_block(samples, offsets,
+                                                                   with_clock)
         else:
             data, entries, row_start, rows_of = b"", {}, np.zeros(0, dtype=np.int64), {}
         if not singles:
@@ -213,7 +239,7 @@ class SampleEncoder:
         done, inserted = 0, 0
         extra: dict[str, tuple[list[int], list[int]]] = {}
         seqs: dict[str, tuple[int, int]] = {}
-        for position, (topic, log_ns, payload) in singles:
+        for position, topic, log_ns, payload in singles:
             cut = int(row_start[position]) if position < len(row_start) else len(data)
             parts.append(data[done:cut])
             done = cut
@@ -223,30 +249,27 @@ class SampleEncoder:
             seqs[topic] = (channel_id, seq + 1)
             record = MESSAGE_PREFIX.pack(Opcode.MESSAGE, 22 + len(payload), channel_id,
                                          seq, log_ns, log_ns) + payload
-            times, offsets = extra.setdefault(topic, ([], []))
-            times.append(log_ns)
-            offsets.append(cut + inserted)
+            rec_times, rec_offsets = extra.setdefault(topic, ([], []))
+            rec_times.append(log_ns)
+            rec_offsets.append(cut + inserted)
             parts.append(record)
             inserted += len(record)
             shift[position:] += len(record)
         parts.append(data[done:])
         for topic, (times_ns, offsets_b) in list(entries.items()):
             entries[topic] = (times_ns, offsets_b + shift[rows_of[topic]])
-        for topic, (times, offsets) in extra.items():
-            entries[topic] = (np.asarray(times, dtype=np.int64),
-                              np.asarray(offsets, dtype=np.int64))
+        for topic, (rec_times, rec_offsets) in extra.items():
+            entries[topic] = (np.asarray(rec_times, dtype=np.int64),
+                              np.asarray(rec_offsets, dtype=np.int64))
         return b"".join(parts), entries
 
-    def _sample_block(self, pending: list[tuple[np.ndarray, float, tuple[bool, int | None]]]
+    def _sample_block(self, samples: np.ndarray, offsets: np.ndarray, with_clock: np.ndarray
                       ) -> tuple[bytes, dict[str, tuple[np.ndarray, np.ndarray]],
                                  np.ndarray, dict[str, Any]]:
         """The six records of every kept row (numpy over the block), their index, each
         row's byte offset and, per topic, the rows that carry its records."""
         assert self.writer is not None
-        samples = np.concatenate([r for r, _, _ in pending])
-        t_s = np.concatenate([r[:, 0] + off for r, off, _ in pending])
-        with_clock = np.concatenate([clock_mask(len(r), *ck) for r, _, ck in pending])
-        ns = np.rint(t_s * 1e9).astype(np.int64)  # = round(t * 1e9) of publish()
+        ns = np.rint((samples[:, 0] + offsets) * 1e9).astype(np.int64)  # = publish()'s round
         dtype, starts = cdr.row_dtype_cached(tuple((k, t) for k, _, t in self.records))
         rows = np.zeros(len(samples), dtype=dtype)
         first: dict[str, int] = {}
