@@ -141,25 +141,67 @@ def open_client(scheduler: str | None = None, n_workers: int | None = None,
                              "pip install 'bokeh>=3.1')")
     if workers < 1:
         raise ParameterError(f"--workers = {workers}: must be at least 1")
-    cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address="127.0.0.1:8787" if dashboard else None,
-        worker_dashboard_address=None, silence_logs=logging.ERROR,
-        # Without a dashboard the scheduler still serves /health on HTTP, by default on
-        # 8787 (a UserWarning when another cluster holds it): any free port instead.
-        scheduler_kwargs=None if dashboard else {"dashboard": False,
-                                                 "dashboard_address": "127.0.0.1:0"},
-    )
-    client = Client(cluster)
-    if dashboard:
-        print(f"dashboard: {client.dashboard_link}", file=sys.stderr)
+    with _sigint_ignored():  # the worker processes inherit SIG_IGN: Ctrl-C is the client's
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address="127.0.0.1:8787" if dashboard else None,
+            # CRITICAL: a worker logs errors with tracebacks when the cluster closes under
+            # it (heartbeat, broadcast); a task's own failure is its row or a failed batch.
+            worker_dashboard_address=None, silence_logs=logging.CRITICAL,
+            # Without a dashboard the scheduler still serves /health on HTTP, by default on
+            # 8787 (a UserWarning when another cluster holds it): any free port instead.
+            scheduler_kwargs=None if dashboard else {"dashboard": False,
+                                                     "dashboard_address": "127.0.0.1:0"},
+        )
+    local: Any = None
     try:
-        yield client
+        local = Client(cluster)
+        if dashboard:
+            print(f"dashboard: {local.dashboard_link}", file=sys.stderr)
+        yield local
+    except BaseException:
+        _quiet_teardown()
+        raise
     finally:
-        with contextlib.suppress(Exception):
-            client.close()
+        if local is not None:
+            with contextlib.suppress(Exception):
+                local.close()
         with contextlib.suppress(Exception):
             cluster.close()
+
+
+def _quiet_teardown() -> None:
+    """Ctrl-C (or an error) stops our cluster mid-flight: what it then logs is expected.
+
+    Measured: a Ctrl-C during the workers' warm-up printed the scheduler's
+    'broadcast failed' errors and an asyncio 'Future exception was never
+    retrieved' traceback while the cluster closed; the process is ending.
+    """
+    for name in ("distributed", "asyncio", "tornado"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while our local cluster starts (main thread only).
+
+    The worker processes share the terminal's process group, so Ctrl-C reaches
+    them too; one that gets it while it starts dies with a traceback and the
+    cluster's start-up fails with more (measured: a Ctrl-C 4-14 s after the
+    start printed tracebacks of the nanny and of ``close_clusters``). Processes
+    spawned while SIGINT is ignored keep ignoring it (POSIX exec; Python keeps an
+    inherited SIG_IGN), and :class:`WarmUp` does the same in a worker that the
+    nanny restarts later. The price: a Ctrl-C during these seconds is lost;
+    the next one stops the run.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
 
 
 def _threads(client: Any) -> int:
