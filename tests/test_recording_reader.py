@@ -104,7 +104,7 @@ def test_background_flush_without_further_writes(tmp_path: Path) -> None:
         got: list[float] = []
         while time.monotonic() < deadline:
             got = [m.data for _, _, m in open_bag(tmp_path / "idle").messages()]
-            if got:
+            if len(got) == 50:  # (a write may flush the first ones itself when it is due)
                 break
             time.sleep(0.05)
         assert got == [float(i) for i in range(50)]

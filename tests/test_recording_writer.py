@@ -220,3 +220,39 @@ def test_metadata_yaml_text_is_safe_dump(tmp_path: Path) -> None:
     data = yaml.safe_load(text)
     assert metadata_yaml_text(data) == text
     assert text == yaml.safe_dump(data, default_flow_style=False, sort_keys=False)
+
+
+def test_a_write_leaves_the_fsync_to_the_background_thread(tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    """A write that finds the flush due writes the chunk to the file at once (a killed
+    recorder keeps it) and leaves its fsync (10-30 ms here) to the background thread,
+    outside the lock, so the simulation loop does not wait for the disk."""
+    import os
+    import threading
+    import time
+
+    import preterm_lung_sim.recording.bag_writer as bw
+
+    synced: list[str] = []
+    real_fsync = os.fsync
+
+    def fsync(fd: int) -> None:
+        synced.append(threading.current_thread().name)
+        real_fsync(fd)
+
+    monkeypatch.setattr(bw.os, "fsync", fsync)
+    w = BagWriter(tmp_path / "b", flush_interval_s=0.05)
+    try:
+        w.add_topic("/flow", TOPIC_TYPES["/flow"])
+        synced.clear()
+        time.sleep(0.1)  # the flush is due at the next write
+        w.write_dict("/flow", 0, {"data": 1.0})
+        assert threading.current_thread().name not in synced
+        assert [m.data for _, _, m in open_bag(tmp_path / "b").messages()] == [1.0]
+        deadline = time.monotonic() + 10
+        while "bag-flush" not in synced and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert "bag-flush" in synced
+    finally:
+        w.close()

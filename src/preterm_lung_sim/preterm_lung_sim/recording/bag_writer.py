@@ -7,12 +7,13 @@ profile ``ros2``, schemas ``ros2msg``, messages ``cdr``) and
 Memory is bounded: messages go into one open chunk (at most ``chunk_size``
 bytes plus its message index, see :mod:`.mcap_writer`); only small per-chunk
 index entries accumulate.  Every ``flush_interval_s`` of wall time the open
-chunk is closed, written and ``fsync``'d, so a killed recorder loses at most
-that interval.  ``metadata.yaml`` is written at the start, whenever a topic is
-added, at most every ``metadata_interval_s`` with the counts so far, and at
-the end: readers take counts and times from the MCAP file itself (its
-summary, or its chunks when a killed recorder left none), so a stale count
-in a killed bag's metadata.yaml loses nothing.
+chunk is closed and written (``fsync``'d by the background thread, or at
+once without it), so a killed recorder loses at most that interval.
+``metadata.yaml`` is written at the start, whenever a topic is added, at
+most every ``metadata_interval_s`` with the counts so far, and at the end:
+readers take counts and times from the MCAP file itself (its summary, or its
+chunks when a killed recorder left none), so a stale count in a killed bag's
+metadata.yaml loses nothing.
 
 A full disk (``ENOSPC``, ``EDQUOT``, ``EFBIG``) stops the recording but does
 not leave a broken file: the MCAP file is cut back to the last complete
@@ -171,6 +172,8 @@ class BagWriter:
                 self._custom_data[str(name)] = str(value)
         if self._custom_data:
             self.add_metadata("run", dict(self._custom_data))
+        self._background = background_flush
+        self._sync_due = False  # a flush by a write left its fsync to the background thread
         self.flush()
         if background_flush:
             threading.Thread(target=self._flush_loop, name="bag-flush", daemon=True).start()
@@ -178,15 +181,30 @@ class BagWriter:
     def _flush_loop(self) -> None:
         """Background: flush buffered data that has waited ``flush_interval_s``."""
         while not self._stop_flusher.wait(max(0.01, self.flush_interval_s / 4)):
+            fd = -1
             with self._lock:
                 if self._closed or self._closing:
                     return
-                if self._dirty and time.monotonic() - self._last_flush >= self.flush_interval_s:
-                    try:
-                        self.flush()
-                    except RecordingError as exc:  # reported by the next write
-                        self._flush_error = exc
-                        return
+                try:
+                    if self._dirty and \
+                            time.monotonic() - self._last_flush >= self.flush_interval_s:
+                        self.flush(sync=False)
+                    if self._sync_due:  # the fsync of the last flush, outside the lock
+                        self._sync_due = False
+                        fd = self._guard(lambda: os.dup(self._stream.fileno()))
+                except RecordingError as exc:  # reported by the next write
+                    self._flush_error = exc
+                    return
+            if fd >= 0:
+                try:
+                    os.fsync(fd)
+                except OSError as exc:
+                    with self._lock:  # as a failed flush: reported by the next write
+                        if not (self._closed or self._closing):
+                            self._flush_error = self._io_error(exc)
+                    return
+                finally:
+                    os.close(fd)
 
     # ------------------------------------------------------------------ setup
     def _create_file(self):
@@ -373,7 +391,7 @@ class BagWriter:
                 self._end_ns = log_time_ns
             self._after_write()
             if time.monotonic() - self._last_flush >= self.flush_interval_s:
-                self.flush()
+                self.flush(sync=not self._background)
 
     @_locked
     def channel(self, topic: str) -> tuple[int, int]:
@@ -408,7 +426,7 @@ class BagWriter:
         self._guard(lambda: self._writer.add_block(records, index))
         self._after_write()
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
-            self.flush()
+            self.flush(sync=not self._background)
 
     def encode(self, topic: str, msg: Any) -> bytes:
         """CDR-encode a dict (or attribute object) for ``topic`` with its schema."""
@@ -440,13 +458,23 @@ class BagWriter:
             raise RecordingError(f"bag {self.bag_dir} is closed")
 
     @_locked
-    def flush(self) -> None:
-        """Close the open chunk, flush and fsync the file, refresh metadata.yaml when due."""
+    def flush(self, sync: bool = True) -> None:
+        """Close the open chunk, flush and fsync the file, refresh metadata.yaml when due.
+
+        ``sync=False`` (a write that found the flush due, with the background
+        thread running): the data goes to the operating system now (all a killed
+        recorder needs) and the background thread fsyncs it, outside the lock
+        (an fsync here takes 10-30 ms, which the simulation loop would wait).
+        """
         if self._closed:
             return
         self._guard(self._writer.close_chunk)
         self._guard(self._stream.flush)
-        self._guard(lambda: os.fsync(self._stream.fileno()))
+        if sync:
+            self._guard(lambda: os.fsync(self._stream.fileno()))
+            self._sync_due = False
+        else:
+            self._sync_due = True
         self._take_checkpoint()
         now = time.monotonic()
         if self._metadata_due or now - self._metadata_written >= self.metadata_interval_s:
