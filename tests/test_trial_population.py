@@ -89,6 +89,8 @@ def test_population_trial_cli_and_resume(population: Path, tmp_path: Path) -> No
     (["--policy", "pi", "--sensor", "leak_l_min_at_5_cmh2o=99"],
      "'leak_l_min_at_5_cmh2o' = 99 is outside the allowed range [0, 30]"),
     (["--policy", "pi", "--max-horizon-h", "0"], "--max-horizon-h = 0.0 is outside"),
+    (["--policy", "pi", "--decision-every-breaths", "0"],
+     "--decision-every-breaths = 0 is outside the allowed range [1, 1000]"),
 ])
 def test_population_bad_input_is_one_line(population: Path, extra: list[str],
                                           message: str) -> None:
@@ -103,6 +105,35 @@ def test_population_bad_input_is_one_line(population: Path, extra: list[str],
     with pytest.raises(CliError) as info:
         population_from_args(parser.parse_args(["--cohort", str(population), *extra]))
     assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_decision_period_reaches_the_rows(population: Path, tmp_path: Path) -> None:
+    """--decision-every-breaths N: part of the trial (its fingerprint) and of every row
+    (the controller decides on the same breaths as a lockstep bed at N)."""
+    import argparse
+
+    from preterm_lung_sim.cli.trial_cmds import add_arguments, population_from_args
+    from preterm_lung_sim.trial.population import plan, run_population_batch
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+
+    def first_batch(every: str) -> tuple[object, dict]:
+        spec = population_from_args(parser.parse_args([
+            "--cohort", str(population), "--policy", "threshold", "--policy-params",
+            "trigger_frec=0.999", "--references", "none", "--decision-every-breaths", every,
+            "--out", str(tmp_path / every)]))
+        return spec, run_population_batch(next(plan(spec, set(), 3)))
+
+    spec1, rows1 = first_batch("1")
+    spec4, rows4 = first_batch("4")
+    assert spec1.decision_every_breaths == 1 and spec4.decision_every_breaths == 4
+    assert spec1.fingerprint() != spec4.fingerprint()
+    assert "decision_every_breaths" not in spec1.as_dict()  # older trials resume as before
+    assert rows1["sample_index"] == rows4["sample_index"] and set(rows4["status"]) == {"ok"}
+    onsets1, onsets4 = rows1["cpap_start_s"], rows4["cpap_start_s"]
+    assert all(np.isfinite(onsets1)) and onsets1 != onsets4  # CPAP waits for a decision
+    assert all(b >= a for a, b in zip(onsets1, onsets4, strict=True))
 
 
 def test_population_bad_input_exit_2(population: Path, tmp_path: Path) -> None:

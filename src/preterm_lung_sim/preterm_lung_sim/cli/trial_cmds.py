@@ -27,6 +27,8 @@ MAX_DOMAIN_ID = 232  # Fast DDS port arithmetic limit
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The trial's options (shared by the subcommand and the ``trial`` executable)."""
+    from preterm_lung_sim.interface.contract import DECISION_EVERY_BREATHS
+
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--controller", metavar="CMD",
                      help="controller command line (any; quoted), e.g. "
@@ -46,6 +48,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pop.add_argument("--patients", type=int, default=None, metavar="N",
                      help="sample N infants instead of the file's cohort.patients (sobol: "
                           "the first N of the same sequence)")
+    pop.add_argument("--decision-every-breaths", type=int, default=1, metavar="N",
+                     help="decision period N (every arm): the controller decides, and a ROS "
+                     "arm's patient waits for its breath_ack, only after every N-th breath "
+                     f"(integer in {DECISION_EVERY_BREATHS.allowed()}; default 1: every "
+                     "breath; docs/trials.md)")
     pop.add_argument("--policy-params", default="", metavar="TEXT",
                      help="the class's parameters: 'name=value,...' or a YAML mapping")
     pop.add_argument("--observation", choices=("truth", "device"), default="truth",
@@ -323,7 +330,13 @@ def population_from_args(args: argparse.Namespace) -> Any:
         out = args.out or Path("trials") / f"{label}-{cohort.name}"
         beds = BedSettings(str(out), args.base_domain_id, args.domain_span,
                            args.start_timeout_s, args.max_wall_s)
-        return make_population(cohort, arms, args.max_horizon_h, sensor, beds)
+        from preterm_lung_sim.interface.contract import DECISION_EVERY_BREATHS
+
+        every = args.decision_every_breaths
+        if not DECISION_EVERY_BREATHS.range.contains(every):
+            raise CliError(f"--decision-every-breaths = {every!r} is outside the allowed "
+                           f"range {DECISION_EVERY_BREATHS.allowed()}")
+        return make_population(cohort, arms, args.max_horizon_h, sensor, beds, every)
     except (ParameterError, PolicyParameterError, OSError) as exc:
         raise CliError(str(exc)) from None
 

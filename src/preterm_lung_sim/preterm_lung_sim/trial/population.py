@@ -47,6 +47,7 @@ from preterm_lung_sim.cohort.sampling import design
 from preterm_lung_sim.cohort.spec import CohortSpec
 from preterm_lung_sim.control.loop import run_policy
 from preterm_lung_sim.control.protocol import load_controller, observations_of
+from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.interface.scenario import Scenario
 from preterm_lung_sim.model.params import (
     ParameterError,
@@ -143,6 +144,7 @@ class PopulationSpec:
     horizon_s: float
     sensor: tuple[tuple[str, Any], ...] = ()
     beds: BedSettings | None = None  # ROS arms: domains and limits (not in the fingerprint)
+    decision_every_breaths: int = 1  # the lockstep decision period N (every arm)
 
     @property
     def name(self) -> str:
@@ -168,7 +170,10 @@ class PopulationSpec:
         return {"format": "preterm_lung_sim.population_trial/1", "cohort": self.cohort.as_dict(),
                 "cohort_fingerprint": self.cohort.fingerprint(),
                 "arms": [a.as_dict() for a in self.arms], "horizon_s": self.horizon_s,
-                "sensor": dict(self.sensor)}
+                "sensor": dict(self.sensor),
+                # only when set: trials written before the option keep their fingerprint
+                **({"decision_every_breaths": self.decision_every_breaths}
+                   if self.decision_every_breaths != 1 else {})}
 
     def fingerprint(self) -> str:
         text = json.dumps(self.as_dict(), sort_keys=True, allow_nan=False, default=str)
@@ -177,7 +182,7 @@ class PopulationSpec:
 
 def make_population(cohort: CohortSpec, arms: list[ArmSpec], horizon_h: float | None = None,
                     sensor: dict[str, Any] | None = None, beds: BedSettings | None = None,
-                    ) -> PopulationSpec:
+                    decision_every_breaths: int = 1) -> PopulationSpec:
     """Check the cohort (one base arm) and the arms; ParameterError (one line) otherwise."""
 
     if len(cohort.arms) != 1:
@@ -207,7 +212,8 @@ def make_population(cohort: CohortSpec, arms: list[ArmSpec], horizon_h: float | 
         checked.append(ArmSpec(arm.label, arm.policy, arm.params, observation, arm.reference))
     hours = cohort.max_hours if horizon_h is None else min(horizon_h, cohort.max_hours)
     cfg = SensorConfig.make(sensor)
-    return PopulationSpec(cohort, tuple(checked), hours * 3600.0, cfg.values, beds)
+    every = c.DECISION_EVERY_BREATHS.check(decision_every_breaths)
+    return PopulationSpec(cohort, tuple(checked), hours * 3600.0, cfg.values, beds, every)
 
 
 @dataclass(frozen=True)
@@ -251,7 +257,8 @@ def _worker_domain(settings: BedSettings) -> int:
 
 def run_ros_infant(arm: ArmSpec, base_arm: Any, sampled: dict[str, float], horizon_s: float,
                    seed: int, sample: int, settings: BedSettings,
-                   sensor: tuple[tuple[str, Any], ...] = ()) -> dict[str, Any]:
+                   sensor: tuple[tuple[str, Any], ...] = (),
+                   decision_every_breaths: int = 1) -> dict[str, Any]:
     """One infant as a ROS bed (patient + the arm's controller [+ sensor node]), scored."""
 
 
@@ -265,7 +272,8 @@ def run_ros_infant(arm: ArmSpec, base_arm: Any, sampled: dict[str, float], horiz
         return row
     config = BedConfig(start_timeout_s=settings.start_timeout_s,
                        max_wall_s=settings.max_wall_s, observation=arm.observation,
-                       sensor=dict(sensor), seed=seed, die_with_parent=True)
+                       sensor=dict(sensor), seed=seed, die_with_parent=True,
+                       decision_every_breaths=decision_every_breaths)
     bed_dir = Path(settings.out_dir) / "beds" / arm.label / str(sample)
     shutil.rmtree(bed_dir, ignore_errors=True)  # left by a run whose row never reached disk
     bed = Bed(scenario, ControllerSpec(arm.label, arm.command), bed_dir,
@@ -309,6 +317,7 @@ class PopBatch:
     events: tuple[Any, ...] = ()  # the base arm's timeline
     base_arm: Any = None  # cohort.spec.Arm (ROS arms: the patient node's scenario)
     beds: BedSettings | None = None
+    decision_every_breaths: int = 1
 
     def one_by_one(self) -> list[PopBatch]:
         """A batch per infant (the cohort engine reruns a batch so after a KilledWorker)."""
@@ -344,8 +353,8 @@ def pressure_endpoints(cpap: list[tuple[float, float]], initial: float, span_s: 
 
 
 def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: float,
-               seed: int, sensor: Any, name: str, events: tuple[Any, ...] = ()
-               ) -> dict[str, Any]:
+               seed: int, sensor: Any, name: str, events: tuple[Any, ...] = (),
+               decision_every_breaths: int = 1) -> dict[str, Any]:
     """One infant under one controller: the outcome columns of its row."""
 
     nan = math.nan
@@ -353,7 +362,8 @@ def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: 
     try:
         scenario = Scenario(name, params, horizon_s, events=events)
         result = run_policy(controller, scenario, arm.observation, seed=seed, sensor=sensor,
-                            horizon_s=horizon_s, infant=name)
+                            horizon_s=horizon_s, infant=name,
+                            decision_every_breaths=decision_every_breaths)
     except SolverError as exc:
         row.update(status="solver_error", message=_one_line(exc))
         return row
@@ -398,13 +408,15 @@ def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
         else:
             if arm.ros and batch.beds is not None:
                 row = run_ros_infant(arm, batch.base_arm, sampled, batch.horizon_s, seed,
-                                     sample, batch.beds, batch.sensor)
+                                     sample, batch.beds, batch.sensor,
+                                     batch.decision_every_breaths)
             else:
                 # A new instance per infant: a row never depends on which infants shared
                 # its batch (a rerun after a killed worker or a resume batches differently).
                 controller = load_controller(arm.policy, dict(arm.params))
                 row = run_infant(arm, controller, params, batch.horizon_s, seed, sensor,
-                                 f"{batch.scenario_name}-{sample}", batch.events)
+                                 f"{batch.scenario_name}-{sample}", batch.events,
+                                 batch.decision_every_breaths)
         row.update(wall_s=time.perf_counter() - start, cpu_s=time.process_time() - cpu)
         rows.append(row)
     return _columns(batch, rows, worker)
@@ -456,7 +468,7 @@ def plan(spec: PopulationSpec, done: set[int], batch_size: int) -> Iterator[PopB
                 values=tuple(tuple(float(v) for v in values[s]) for s in samples),
                 sensor=spec.sensor, scenario_name=cohort.arms[0].name,
                 events=tuple(cohort.arms[0].events), base_arm=cohort.arms[0],
-                beds=spec.beds)
+                beds=spec.beds, decision_every_breaths=spec.decision_every_breaths)
 
 
 def run_population(spec: PopulationSpec, out: str | Path, *, client: Any = None,
