@@ -185,9 +185,11 @@ _SLOW_MODULES = ("test_cohort_dask", "test_model_later_code", "test_paper_", "te
 #: ROS modules that run patients, controllers or clients over DDS: ``make test`` runs
 #: them one at a time on one xdist worker (one group); the other ``ros`` modules only
 #: start the CLI in the ROS environment and run beside them, a module per group.
+#: (The population-trial modules run in-process policies on Dask: their own groups.)
 _DDS_MODULES = ("test_node_", "test_ros_", "test_recording_ros", "test_recording_node",
-                "test_trial", "test_control_dds", "test_monitor_browser", "test_parity",
-                "test_faults_node", "test_faults_record", "test_layout")
+                "test_trial.py", "test_trial_ros", "test_trial_readme", "test_control_dds",
+                "test_monitor_browser", "test_parity", "test_faults_node", "test_faults_record",
+                "test_layout")
 
 
 def pytest_collection_modifyitems(config, items) -> None:
