@@ -119,7 +119,7 @@ def test_message_info_callback_under_both_executors(rclpy_context: Any) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
 
-    from preterm_lung_sim.nodes.lockstep import make_executor, with_message_info
+    from preterm_lung_sim.nodes._startup import make_executor, with_message_info
 
     for executor in (make_executor(context=rclpy_context),
                      SingleThreadedExecutor(context=rclpy_context)):

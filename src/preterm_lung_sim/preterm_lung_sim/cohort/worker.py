@@ -81,7 +81,8 @@ class Batch:
         return _columns(self, rows, worker="")
 
 
-def _one_line(exc: BaseException) -> str:
+def one_line(exc: BaseException) -> str:
+    """An exception as the one-line message of a result row."""
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
 
@@ -97,11 +98,11 @@ def run_patient(base: PatientParams, sampled: dict[str, float], max_hours: float
         outcome, metrics = run_batch_of(Scenario("cohort", params, events=events),
                                        max_hours=max_hours)
     except ParameterError as exc:
-        row.update(status="invalid", message=_one_line(exc))
+        row.update(status="invalid", message=one_line(exc))
     except SolverError as exc:
-        row.update(status="solver_error", message=_one_line(exc))
+        row.update(status="solver_error", message=one_line(exc))
     except Exception as exc:  # noqa: BLE001 - one bad patient must not stop a cohort
-        row.update(status="error", message=f"{type(exc).__name__}: {_one_line(exc)}")
+        row.update(status="error", message=f"{type(exc).__name__}: {one_line(exc)}")
     else:
         ttf = outcome.ttf_s
         row.update(failed=ttf is not None, censored=ttf is None,

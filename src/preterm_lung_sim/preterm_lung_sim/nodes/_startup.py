@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import gc
+import inspect
+import os
 import re
 import sys
 import threading
@@ -13,6 +15,7 @@ from typing import Any, TypeVar
 import rclpy
 import yaml
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from preterm_lung_sim.interface import contract as c
@@ -157,3 +160,43 @@ def settle() -> None:
     Ctrl-C takes 0.35 s instead of 2.1 s here (the interpreter's final collection
     walked them all; a launch escalates to SIGTERM after 5 s)."""
     gc.freeze()
+
+
+EXECUTOR_ENV = "PRETERM_EXECUTOR"  # events (default) | single
+
+
+def make_executor(context: Any = None) -> Any:
+    """The executor of both ends of the lockstep loop (controllers and the patient node).
+
+    Default: rclpy's EventsExecutor (``rclpy.experimental``, C++): it keeps no Python
+    wait set, so a breath costs a controller ~0.5 ms of CPU instead of ~1.3 ms, and the
+    patient's executor thread ~0.2 ms instead of ~1.1 ms, without holding the GIL the
+    simulation thread needs (docs/trials.md, "ROS arms").  ``PRETERM_EXECUTOR=single``
+    (or an rclpy without it) gives the SingleThreadedExecutor.  Callbacks that take the
+    message info must be wrapped with :func:`with_message_info`.
+    """
+    if os.environ.get(EXECUTOR_ENV, "events") != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor(context=context)
+        except ImportError:
+            pass
+    return SingleThreadedExecutor(context=context)
+
+
+def with_message_info(callback: Callable[[Any, Any], None]) -> Callable[..., None]:
+    """A ``(msg, info)`` subscription callback that every executor calls correctly.
+
+    rclpy's executors call a two-argument callback as ``callback(msg, info)``; the
+    EventsExecutor of rclpy 7.x (Jazzy) calls it as ``callback((msg, info))``.  The
+    wrapper takes both forms and declares two parameters, so rclpy still hands it the
+    message info.
+    """
+    def wrapper(*args: Any) -> None:
+        msg, info = args if len(args) == 2 else args[0]
+        callback(msg, info)
+
+    params = [inspect.Parameter(n, inspect.Parameter.POSITIONAL_ONLY) for n in ("msg", "info")]
+    wrapper.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+    return wrapper

@@ -37,10 +37,11 @@ from std_msgs.msg import Float64, UInt32
 
 from preterm_lung_msgs.msg import BreathMetrics
 from preterm_lung_sim.interface import contract
+from preterm_lung_sim.interface.contract import is_decision_breath
 from preterm_lung_sim.model.params import ParameterError
 
 from . import _qos
-from .lockstep import declare_decision_period, is_decision_breath, run_controller
+from .lockstep import declare_decision_period, run_controller
 
 SPECS = {spec.name: spec for spec in contract.CONTROLLER_PARAMETERS}
 

@@ -36,8 +36,6 @@ readiness check).  ``use_sim_time`` defaults to true.
 
 from __future__ import annotations
 
-import inspect
-import os
 import signal
 import threading
 from collections.abc import Callable
@@ -45,7 +43,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, UInt32
@@ -55,7 +53,7 @@ from preterm_lung_sim.interface import contract
 from preterm_lung_sim.interface.contract import is_decision_breath
 
 from . import _qos
-from ._startup import create_node, init_rclpy, settle
+from ._startup import create_node, init_rclpy, make_executor, settle
 
 
 class LockstepController(Node):
@@ -123,46 +121,6 @@ def declare_decision_period(node: Node) -> int:
             description=spec.description, read_only=True,
             additional_constraints=f"allowed {spec.allowed()}"), ignore_override=True)
     return int(value)
-
-
-EXECUTOR_ENV = "PRETERM_EXECUTOR"  # events (default) | single
-
-
-def make_executor(context: Any = None) -> Any:
-    """The executor of both ends of the lockstep loop (controllers and the patient node).
-
-    Default: rclpy's EventsExecutor (``rclpy.experimental``, C++): it keeps no Python
-    wait set, so a breath costs a controller ~0.5 ms of CPU instead of ~1.3 ms, and the
-    patient's executor thread ~0.2 ms instead of ~1.1 ms, without holding the GIL the
-    simulation thread needs (docs/trials.md, "ROS arms").  ``PRETERM_EXECUTOR=single``
-    (or an rclpy without it) gives the SingleThreadedExecutor.  Callbacks that take the
-    message info must be wrapped with :func:`with_message_info`.
-    """
-    if os.environ.get(EXECUTOR_ENV, "events") != "single":
-        try:
-            from rclpy.experimental import EventsExecutor
-
-            return EventsExecutor(context=context)
-        except ImportError:
-            pass
-    return SingleThreadedExecutor(context=context)
-
-
-def with_message_info(callback: Callable[[Any, Any], None]) -> Callable[..., None]:
-    """A ``(msg, info)`` subscription callback that every executor calls correctly.
-
-    rclpy's executors call a two-argument callback as ``callback(msg, info)``; the
-    EventsExecutor of rclpy 7.x (Jazzy) calls it as ``callback((msg, info))``.  The
-    wrapper takes both forms and declares two parameters, so rclpy still hands it the
-    message info.
-    """
-    def wrapper(*args: Any) -> None:
-        msg, info = args if len(args) == 2 else args[0]
-        callback(msg, info)
-
-    params = [inspect.Parameter(n, inspect.Parameter.POSITIONAL_ONLY) for n in ("msg", "info")]
-    wrapper.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
-    return wrapper
 
 
 def run_controller(factory: Callable[[], Node], args: list[str] | None, tag: str,

@@ -49,12 +49,13 @@ from ._parameters import NodeParameters
 from ._startup import (
     create_node,
     init_rclpy,
+    make_executor,
     parameter_file_warnings,
     scenario_label,
     settle,
     spin_in_thread,
+    with_message_info,
 )
-from .lockstep import make_executor, with_message_info
 
 GIL_SWITCH_S = 0.0005  # let the executor thread in quickly when r = 0
 
@@ -133,7 +134,7 @@ class PatientNode(Node):
         self.create_service(SetBool, c.PAUSE_SERVICE.name, self._on_pause)
 
     def _command_cb(self, name: str) -> Any:
-        @with_message_info  # any executor (lockstep.make_executor)
+        @with_message_info  # any executor (make_executor)
         def callback(msg: Float64, info: Any) -> None:
             # a latched publisher reaches both readers: take each sample once
             key = (name, int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0)
@@ -200,14 +201,13 @@ class PatientNode(Node):
         except (RecordingError, OSError) as exc:
             self._recording_failed(exc)
 
-    def _recording_failed(self, exc: Exception | None) -> None:
+    def _recording_failed(self, exc: Exception) -> None:
         """Disk full (or any write error): stop recording, keep the patient running."""
         recorder, self.recorder = self.recorder, None
         self._encoder.writer = None  # samples are no longer kept for the recording
         if recorder is None:
             return
-        if exc is not None:
-            recorder.problem = f"recording to {recorder.path} stopped: {exc}"
+        recorder.problem = f"recording to {recorder.path} stopped: {exc}"
         self.runner.fault = recorder.problem
         self.get_logger().error(f"{recorder.problem}; the patient keeps running")
         recorder.close(self.runner)

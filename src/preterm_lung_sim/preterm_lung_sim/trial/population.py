@@ -45,6 +45,7 @@ import numpy as np
 from preterm_lung_sim.cohort import engine, results
 from preterm_lung_sim.cohort.sampling import design
 from preterm_lung_sim.cohort.spec import CohortSpec
+from preterm_lung_sim.cohort.worker import one_line
 from preterm_lung_sim.control.loop import run_policy
 from preterm_lung_sim.control.protocol import load_controller, observations_of
 from preterm_lung_sim.interface import contract as c
@@ -184,7 +185,6 @@ def make_population(cohort: CohortSpec, arms: list[ArmSpec], horizon_h: float | 
                     sensor: dict[str, Any] | None = None, beds: BedSettings | None = None,
                     decision_every_breaths: int = 1) -> PopulationSpec:
     """Check the cohort (one base arm) and the arms; ParameterError (one line) otherwise."""
-
     if len(cohort.arms) != 1:
         raise ParameterError(f"{cohort.source}: a trial population needs exactly one base arm "
                              f"(found {len(cohort.arms)}: "
@@ -229,8 +229,6 @@ class BedSettings:
 
 def ros_scenario(arm: Any, sampled: dict[str, float], horizon_s: float, name: str) -> Any:
     """A sampled infant as the patient node's scenario (trial.suite.TrialScenario)."""
-
-
     table5 = arm.scenario if arm.scenario in TABLE5 else None
     if table5 is None and arm.preset is None:
         raise ParameterError(f"arm '{arm.name}': ROS arms need a Table 5 row or a preset as "
@@ -260,15 +258,13 @@ def run_ros_infant(arm: ArmSpec, base_arm: Any, sampled: dict[str, float], horiz
                    sensor: tuple[tuple[str, Any], ...] = (),
                    decision_every_breaths: int = 1) -> dict[str, Any]:
     """One infant as a ROS bed (patient + the arm's controller [+ sensor node]), scored."""
-
-
     nan = math.nan
     row = _blank_row(arm.observation, horizon_s)
     try:
         scenario = ros_scenario(base_arm, sampled, horizon_s, f"infant_{sample}")
         scenario.patient_params()  # ParameterError: an inadmissible sample
     except ParameterError as exc:
-        row.update(status="invalid", message=_one_line(exc))
+        row.update(status="invalid", message=one_line(exc))
         return row
     config = BedConfig(start_timeout_s=settings.start_timeout_s,
                        max_wall_s=settings.max_wall_s, observation=arm.observation,
@@ -332,15 +328,9 @@ class PopBatch:
                                           message) for _ in self.patient_ids], worker="")
 
 
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
-
-
 def pressure_endpoints(cpap: list[tuple[float, float]], initial: float, span_s: float,
                        ) -> dict[str, float]:
     """CPAP trace endpoints over [0, span_s] (trial.score's piecewise-constant trace)."""
-
     times, values = cpap_trace(cpap, initial, span_s)
     widths, levels = np.diff(times), values[:-1]
     integral = float(np.sum(widths * levels))
@@ -356,7 +346,6 @@ def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: 
                seed: int, sensor: Any, name: str, events: tuple[Any, ...] = (),
                decision_every_breaths: int = 1) -> dict[str, Any]:
     """One infant under one controller: the outcome columns of its row."""
-
     nan = math.nan
     row = _blank_row(arm.observation, horizon_s)
     try:
@@ -365,13 +354,13 @@ def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: 
                             horizon_s=horizon_s, infant=name,
                             decision_every_breaths=decision_every_breaths)
     except SolverError as exc:
-        row.update(status="solver_error", message=_one_line(exc))
+        row.update(status="solver_error", message=one_line(exc))
         return row
     except ParameterError as exc:  # a command outside the accepted range
-        row.update(status="controller_error", message=_one_line(exc))
+        row.update(status="controller_error", message=one_line(exc))
         return row
     except Exception as exc:  # noqa: BLE001 - a controller bug is this infant's row
-        row.update(status="controller_error", message=f"{type(exc).__name__}: {_one_line(exc)}")
+        row.update(status="controller_error", message=f"{type(exc).__name__}: {one_line(exc)}")
         return row
     out = result.outcome
     span = out.ttf_s if out.failed and out.ttf_s is not None else out.simulated_s
@@ -392,7 +381,6 @@ def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: 
 
 def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
     """Every infant of ``batch`` (rows as columns, sampled parameters included)."""
-
     worker = f"{socket.gethostname()}:{os.getpid()}"
     rows: list[dict[str, Any]] = []
     arm = batch.arm_spec
@@ -404,7 +392,7 @@ def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
         try:
             params = params_from_mapping({**sampled, **TRIGGER_OFF}, batch.base)
         except ParameterError as exc:
-            row = _blank_row(arm.observation, batch.horizon_s, "invalid", _one_line(exc))
+            row = _blank_row(arm.observation, batch.horizon_s, "invalid", one_line(exc))
         else:
             if arm.ros and batch.beds is not None:
                 row = run_ros_infant(arm, batch.base_arm, sampled, batch.horizon_s, seed,
