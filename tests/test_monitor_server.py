@@ -96,6 +96,85 @@ def test_alarms_missing_stalled_lockstep_paused_failure() -> None:
     assert "missing" in [a.id for a in bed.alarms(wall())]
 
 
+class _Controller:
+    """A paced-runner sink with ``peers`` breath_ack publishers that never ack."""
+
+    def __init__(self, peers: int) -> None:
+        self.peers = peers
+        self.reports: list[Any] = []
+
+    def samples(self, *args: Any) -> None:
+        pass
+
+    def breaths(self, *args: Any) -> None:
+        pass
+
+    def clock(self, *args: Any) -> None:
+        pass
+
+    def applied(self, *args: Any) -> None:
+        pass
+
+    def log(self, *args: Any) -> None:
+        pass
+
+    def diagnostics(self, report: Any) -> None:
+        self.reports.append(report)
+
+    def ack_peers(self) -> int:
+        return self.peers
+
+
+def test_lockstep_waiting_is_read_from_what_the_patient_reports() -> None:
+    """The patient's own runner in lockstep: breath 0 held for a controller, then a
+    breath held for its ack; the bed shows lockstep waiting, never 'stalled'."""
+    from preterm_lung_sim.interface.scenario import load_scenario
+    from preterm_lung_sim.runner.paced import PatientRunner, Settings
+
+    wall = FakeWall()
+    sink = _Controller(peers=0)
+    runner = PatientRunner(load_scenario("s3"), Settings.from_values(
+        {"real_time_factor": 0.0, "breath_sync": True, "breath_sync_timeout_s": 3600.0,
+         "breath_sync_start_timeout_s": 3600.0}), sink, monotonic=wall)
+    bed = v.BedState("/bed1", wall=wall)
+
+    def show() -> list[str]:
+        r = runner.report()
+        bed.add_diagnostics(r.level, r.message, r.values)
+        return [a.id for a in bed.alarms(wall())]
+
+    runner.run_once()  # no controller yet: breath 0 is held
+    assert runner.report().values["breath_sync"] == v.SYNC_GATE
+    assert show() == ["lockstep_waiting"]  # at once, not after STALL_S
+    wall.t += v.STALL_S + 1.0
+    assert show() == ["lockstep_waiting"]  # still held: not 'stalled'
+    sink.peers = 1  # a controller appears, never acks: the first breath is held
+    while runner.breaths_published == 0:
+        runner.run_once()
+    runner.run_once()
+    assert runner.report().values["breath_sync"] == v.SYNC_ON
+    assert show() == []
+    wall.t += v.STALL_S + 1.0
+    assert show() == ["lockstep_waiting"]
+
+
+def test_device_measured_values_reach_the_frame() -> None:
+    from preterm_lung_sim.recording.definitions import message_text
+
+    fields = message_text(c.DEVICE_BREATH)
+    keys = [d["key"] for d in v.layout()["device"]]
+    assert keys and all(f" {k}" in fields for k in keys)
+    bed = v.BedState("/bed1", wall=FakeWall())
+    assert "device" not in bed.frame(80) and bed.snapshot(80)["device"] is None
+    bed.add_device({"breath_index": 7, "tidal_volume_ml": 5.5, "leak_l_min": float("nan")},
+                   8.0)
+    frame = bed.frame(80)
+    assert frame["device"]["tidal_volume_ml"] == 5.5 and frame["device"]["t_end_s"] == 8.0
+    assert frame["device"]["leak_l_min"] is None  # NaN = not measured
+    assert "device" not in bed.frame(80)  # sent once
+    assert bed.snapshot(80)["device"]["breath_index"] == 7
+
+
 def test_memory_is_flat_over_an_hour_of_simulated_time() -> None:
     """An hour at 100 Hz and a breath per second, read one frame per 4 s of simulated
     time (25x real time): the window and the trend stay bounded."""
@@ -395,13 +474,14 @@ def test_shipped_foxglove_layout_is_generated_and_names_real_fields() -> None:
 
     shipped = (REPO / LAYOUT_PATH).read_text()
     assert shipped == patient_layout(), f"regenerate {LAYOUT_PATH} with patient_layout()"
-    fields = {"/state": message_text(c.RESPIRATORY_STATE),
-              "/breath": message_text(c.BREATH_METRICS)}
+    fields = {t.recorded_name: message_text(t.msg_type) for t in c.TOPICS}  # the contract's
     paths = [p["value"] for p in _walk_paths(json.loads(shipped))]
     assert len(paths) >= 8
     for path in paths:
         topic, field = path.split(".", 1)
         assert f" {field}" in fields[topic], path
+    assert {p.split(".", 1)[0] for p in paths} == {"/state", "/breath", "/device_breath"}
+    assert '"/bed2/device_breath.tidal_volume_ml"' in patient_layout("/bed2")
 
 
 def _walk_paths(node: Any) -> Iterator[dict[str, Any]]:

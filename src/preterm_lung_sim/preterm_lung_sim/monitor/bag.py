@@ -16,9 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from preterm_lung_sim.interface.contract import BREATH_METRICS, RESPIRATORY_STATE
+from preterm_lung_sim.interface.contract import BREATH_METRICS, DEVICE_BREATH, RESPIRATORY_STATE
 from preterm_lung_sim.recording import analysis
 from preterm_lung_sim.recording.bag_reader import open_bag
+from preterm_lung_sim.sensors import DEVICE_FIELDS
 
 from .view import (
     FREC_LEVELS,
@@ -60,6 +61,7 @@ class BagView:
         self.samples = self._read_state(max_samples)
         self.series = {k: np.asarray(v, dtype=float) for k, v in self.result.series.items()}
         self._extra = self._read_extra()
+        self._device_t, self._device = self._read_device()
 
     # ------------------------------------------------------------------ reading
     def _read_state(self, max_samples: int) -> np.ndarray:
@@ -96,6 +98,22 @@ class BagView:
             return {k: np.full(n, np.nan) for k in _EXTRA}
         _log, cols = analysis.topic_columns(self.bag, topic, _EXTRA)
         return {k: (v if len(v) == n else np.full(n, np.nan)) for k, v in cols.items()}
+
+    def _read_device(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """A recorded ``device_breath`` (stamps, DeviceBreath columns); empty without one."""
+        topic = _topic_of_type(self.bag, DEVICE_BREATH)
+        if topic is None:
+            return np.zeros(0), {}
+        log_ns, cols = analysis.topic_columns(self.bag, topic, (*_STAMP, *DEVICE_FIELDS))
+        return analysis.stamps_s(cols, log_ns), {k: cols[k] for k in DEVICE_FIELDS}
+
+    def device_at(self, t_s: float) -> dict[str, Any] | None:
+        """What the device measured of the last breath that ended at or before ``t_s``."""
+        i = int(np.searchsorted(self._device_t, t_s, side="right")) - 1
+        if i < 0:
+            return None
+        return {**{k: clean(v[i]) for k, v in self._device.items()},
+                "t_end_s": clean(self._device_t[i])}
 
     # ------------------------------------------------------------------- views
     @property
@@ -153,6 +171,7 @@ class BagView:
                 alarms.append(hit)
         sim = t_s if math.isfinite(t_s) else None
         return {"t_s": clean(t_s), "samples": columns(rows), "breath": breath,
+                "device": self.device_at(t_s),
                 "status": {"sim_time_s": clean(sim), "alarms": [a.to_dict() for a in alarms],
                            "frec_levels": list(FREC_LEVELS)}}
 

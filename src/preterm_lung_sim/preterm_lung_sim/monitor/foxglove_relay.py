@@ -16,9 +16,10 @@ import threading
 import time
 from typing import Any
 
+from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.recording.definitions import schema_text
 
-from .view import NUMERIC_LABELS, WAVE_LABELS, WINDOW_S, resolve, unit_of
+from .view import DEVICE_LABELS, NUMERIC_LABELS, WAVE_LABELS, WINDOW_S, resolve, unit_of
 
 TIME_BROADCAST_S = 0.05  # wall seconds between server time broadcasts
 
@@ -85,12 +86,14 @@ def patient_layout(namespace: str = "/") -> str:
 
     Left, the waveforms of ``state`` over the last 15 s of simulated time (header
     stamps): P_ao / P_A / P_pl, flow, volume; right, the per-breath trends of
-    ``breath`` over the run (EELV and V_T, F_rec,EI, applied CPAP) and the last breath.
+    ``breath`` over the run (EELV and V_T, F_rec,EI, applied CPAP), what the device
+    measures (``device_breath``: V_T, PEEP, leak; empty unless a sensor node publishes
+    it) and the last breath.  Topic names are the contract's.
     """
     import foxglove.layouts as fl
 
-
-    state, breath = resolve(namespace, "state"), resolve(namespace, "breath")
+    state, breath, device = (resolve(namespace, c.topic(name).name)
+                             for name in ("state", "breath", "device_breath"))
 
     def series(topic: str, field: str, label: str) -> Any:
         return fl.PlotSeries(value=f"{topic}.{field}", label=label, enabled=True,
@@ -118,6 +121,9 @@ def patient_layout(namespace: str = "/") -> str:
               plot(label("f_rec_ei", NUMERIC_LABELS), [series(breath, "f_rec_ei", "F_rec,EI")],
                    None),
               plot("CPAP applied (cmH2O)", [series(breath, "p_ao_cmh2o", "CPAP")], None),
+              plot("Measured by the device", [
+                  series(device, f, f"{DEVICE_LABELS[f]} ({unit_of(f)})")
+                  for f in ("tidal_volume_ml", "peep_cmh2o", "leak_l_min")], None),
               fl.RawMessagesPanel(title="Last breath",
                                   config=fl.RawMessagesConfig(topic_path=breath))]
 

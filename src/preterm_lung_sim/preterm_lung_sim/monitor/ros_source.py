@@ -17,6 +17,7 @@ the patient's ``pause`` / ``reset`` services.
 
 from __future__ import annotations
 
+import importlib
 import math
 import threading
 import time
@@ -28,9 +29,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64
-from std_srvs.srv import SetBool, Trigger
 
-from preterm_lung_msgs.msg import BreathMetrics, BreathWaveform, RespiratoryState
+from preterm_lung_msgs.msg import BreathMetrics, BreathWaveform, DeviceBreath, RespiratoryState
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.nodes import _qos
 from preterm_lung_sim.recording import cdr
@@ -41,6 +41,8 @@ from .server import Log
 from .view import WAVE_FIELDS, BedState, bed_key, layout, resolve
 
 PAUSE_SERVICE, RESET_SERVICE = c.PAUSE_SERVICE.name, c.RESET_SERVICE.name
+#: What the CPAP device measures (a sensor node beside the patient publishes it).
+DEVICE_TOPIC = c.topic("device_breath").name
 DISCOVERY_S = 1.0
 SERVICE_TIMEOUT_S = 5.0
 #: Topics the page needs (simulated time comes with every one of them), and with
@@ -49,11 +51,11 @@ SERVICE_TIMEOUT_S = 5.0
 #: 100 Hz streams, or the clock's up to 500 messages per wall second, would cost the
 #: monitor -- not the patient -- several times the callbacks; at 10x real time on a
 #: loaded machine rclpy then drops samples).
-PAGE_TOPICS = ("state", "breath", "breath_waveform", *c.COMMAND_TOPICS)
+PAGE_TOPICS = ("state", "breath", "breath_waveform", DEVICE_TOPIC, *c.COMMAND_TOPICS)
 FOXGLOVE_TOPICS = (*PAGE_TOPICS, "clock")
 _TYPES = {c.RESPIRATORY_STATE: RespiratoryState, c.BREATH_METRICS: BreathMetrics,
-          c.BREATH_WAVEFORM: BreathWaveform, c.FLOAT64: Float64, c.DIAGNOSTIC_ARRAY:
-          DiagnosticArray}
+          c.BREATH_WAVEFORM: BreathWaveform, c.DEVICE_BREATH: DeviceBreath, c.FLOAT64: Float64,
+          c.DIAGNOSTIC_ARRAY: DiagnosticArray}
 _STATE_DTYPE = cdr.body_dtype(cdr.layout(c.RESPIRATORY_STATE))
 
 
@@ -62,6 +64,12 @@ def _msg_class(msgtype: str) -> Any:
     if cls is None:
         cls = _TYPES[msgtype] = message_class(msgtype)
     return cls
+
+
+def srv_class(spec: c.ServiceSpec) -> Any:
+    """The rclpy service class of a contract service (``std_srvs/srv/SetBool``)."""
+    pkg, kind, name = spec.srv_type.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
 def decode_states(raws: list[bytes]) -> np.ndarray:
@@ -183,8 +191,9 @@ class LiveSource:
         for name in c.COMMAND_TOPICS:
             bed.pubs[name] = self.node.create_publisher(Float64, resolve(ns, name),
                                                         _qos.COMMAND_QOS)
-        bed.clients[PAUSE_SERVICE] = self.node.create_client(SetBool, resolve(ns, PAUSE_SERVICE))
-        bed.clients[RESET_SERVICE] = self.node.create_client(Trigger, resolve(ns, RESET_SERVICE))
+        for service in c.SERVICES:
+            bed.clients[service.name] = self.node.create_client(
+                srv_class(service), resolve(ns, service.name))
         if self.relay is not None:
             self.relay.add(c.topic("/diagnostics").name, c.DIAGNOSTIC_ARRAY)
         with self._lock:
@@ -205,6 +214,9 @@ class LiveSource:
             elif name == "breath":
                 msg = deserialize_message(data, BreathMetrics)
                 state.add_breath(_fields(msg), _stamp_s(msg))
+            elif name == DEVICE_TOPIC:
+                measured = deserialize_message(data, DeviceBreath)
+                state.add_device(_fields(measured), _stamp_s(measured))
             elif name == "breath_waveform":
                 wave = deserialize_message(data, BreathWaveform)
                 rows = np.column_stack([np.asarray(wave.t_s, dtype=float),
@@ -277,10 +289,11 @@ class LiveSource:
             spec = c.topic(name)
             return True, f"{name} = {value:g} {spec.unit} sent to {bed_ns}"
         if action in ("pause", "resume"):
-            req = SetBool.Request(data=action == "pause")
+            req = srv_class(c.PAUSE_SERVICE).Request(data=action == "pause")
             return self._call(bed.clients[PAUSE_SERVICE], req, bed_ns, PAUSE_SERVICE)
         if action == "reset":
-            return self._call(bed.clients[RESET_SERVICE], Trigger.Request(), bed_ns, RESET_SERVICE)
+            req = srv_class(c.RESET_SERVICE).Request()
+            return self._call(bed.clients[RESET_SERVICE], req, bed_ns, RESET_SERVICE)
         return False, f"unknown action {action}"
 
     def _call(self, client: Any, request: Any, bed_ns: str, service: str) -> tuple[bool, str]:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from preterm_lung_sim.model.scenarios import TABLE5
+from preterm_lung_sim.sensors import DEVICE_FIELDS
 
 #: Waveforms drawn (RespiratoryState fields = BreathWaveform arrays), sweep order.
 WAVE_FIELDS: tuple[str, ...] = ("p_ao_cmh2o", "p_a_cmh2o", "p_pl_cmh2o", "flow_ml_s", "volume_ml")
@@ -39,6 +40,14 @@ NUMERIC_LABELS: dict[str, str] = {
     "eelv_ml": "EELV", "pip_cmh2o": "PIP", "p_ao_cmh2o": "PEEP / CPAP", "f_rec_ei": "F_rec,EI",
     "larynx_resistance_cmh2o_s_l": "R_larynx", "c_l_ml_cmh2o": "C_L",
     "volume_loss_fraction": "Volume loss", "breath_index": "Breath",
+}
+#: What the CPAP device measures of each breath (``device_breath``, DeviceBreath fields,
+#: published by a sensor node beside the patient): shown beside the model's numerics
+#: when present.
+DEVICE_LABELS: dict[str, str] = {
+    "tidal_volume_ml": "V_T", "rate_br_min": "Rate", "minute_ventilation_ml_min": "MV",
+    "peep_cmh2o": "PEEP", "pressure_swing_cmh2o": "P swing", "cpap_set_cmh2o": "CPAP set",
+    "leak_l_min": "Leak", "imposed_wob_j_per_l": "WOB imposed", "eit_eelv_rel_ml": "EIT EELV",
 }
 #: Trends over the run: (breath end time, these fields).
 TREND_FIELDS: tuple[str, ...] = ("eelv_ml", "tidal_volume_ml", "f_rec_ei", "p_ao_cmh2o")
@@ -54,11 +63,15 @@ STALL_S = 2.0            # wall seconds without simulated time advancing (not pa
 TREND_MAX = 4096         # trend points kept; then every other one is dropped (resolution halves)
 FRAME_TREND_MAX = 64     # trend points sent per frame (thinned beyond)
 DIGITS = 4               # decimals sent to the page
+#: The patient's ``breath_sync`` diagnostic (runner/paced.py): lockstep holding each
+#: breath for its ack, and holding breath 0 until a controller is ready.
+SYNC_ON, SYNC_GATE = "on", "waiting for peer"
 
 
 def unit_of(name: str) -> str:
     """The unit in a field name: ``flow_ml_s`` -> ``ml/s``, ``p_a_cmh2o`` -> ``cmH2O``."""
     for suffix, unit in (("_cmh2o_s_l", "cmH2O s/L"), ("_ml_cmh2o", "ml/cmH2O"),
+                         ("_j_per_l", "J/L"), ("_l_min", "L/min"),
                          ("_ml_min", "ml/min"), ("_br_min", "/min"), ("_cmh2o", "cmH2O"),
                          ("_ml_s", "ml/s"), ("_ml", "ml"), ("_s", "s")):
         if name.endswith(suffix):
@@ -73,6 +86,8 @@ def layout() -> dict[str, Any]:
         "traces": [{"key": k, "label": WAVE_LABELS[k], "unit": unit_of(k)} for k in WAVE_FIELDS],
         "numerics": [{"key": k, "label": v, "unit": unit_of(k)} for k, v in
                      NUMERIC_LABELS.items()],
+        "device": [{"key": k, "label": v, "unit": unit_of(k)} for k, v in
+                   DEVICE_LABELS.items()],
         "trends": [{"key": k, "label": NUMERIC_LABELS.get(k, k), "unit": unit_of(k)}
                    for k in TREND_FIELDS],
         "frec_levels": list(FREC_LEVELS),
@@ -182,6 +197,8 @@ class BedState:
         self._window: deque[np.ndarray] = deque()
         self.breath: dict[str, Any] | None = None
         self._breath_new = False
+        self.device: dict[str, Any] | None = None
+        self._device_new = False
         self.trend = Trend()
         self._trend_new: list[list[Any]] = []
         self.diag: dict[str, str] = {}
@@ -219,6 +236,14 @@ class BedState:
             point = [clean(t_end_s), *(clean(metrics.get(k)) for k in TREND_FIELDS)]
             if self.trend.add(point):
                 self._trend_new.append(point)
+            self._seen(t_end_s)
+
+    def add_device(self, measured: dict[str, Any], t_end_s: float) -> None:
+        """One DeviceBreath (as a field dict): what the device measured of a breath."""
+        with self._lock:
+            self.device = {**{k: clean(measured.get(k)) for k in DEVICE_FIELDS},
+                           "t_end_s": clean(t_end_s)}
+            self._device_new = True
             self._seen(t_end_s)
 
     def add_diagnostics(self, level: int, message: str, values: dict[str, str]) -> None:
@@ -263,6 +288,9 @@ class BedState:
             if self._breath_new:
                 out["breath"] = self.breath
                 self._breath_new = False
+            if self._device_new:
+                out["device"] = self.device
+                self._device_new = False
             if trend_new:
                 out["trend"] = trend_new[-FRAME_TREND_MAX:] if len(trend_new) > FRAME_TREND_MAX \
                     else trend_new
@@ -276,7 +304,8 @@ class BedState:
             parts = list(self._window)
             rows = np.concatenate(parts) if parts else np.zeros((0, 1 + len(WAVE_FIELDS)))
             return {"samples": columns(thin(rows, max_points)), "breath": self.breath,
-                    "trend": list(self.trend.points), "status": self._status()}
+                    "device": self.device, "trend": list(self.trend.points),
+                    "status": self._status()}
 
     def window_rows(self) -> int:
         """Samples held for the on-screen window (bounded by the window and the thinning)."""
@@ -323,9 +352,12 @@ class BedState:
         sync = self.diag.get("breath_sync", "")
         if sync.startswith("lost"):
             out.append(Alarm("lockstep_lost", "medium", f"lockstep {sync}"))
-        if (not paused and silent <= MISSING_S and self._advance_wall is not None
+        if sync == SYNC_GATE and not paused:  # breath 0 held until a controller is ready
+            out.append(Alarm("lockstep_waiting", "info",
+                             "lockstep: breath 0 waits for a controller (breath_ack peer)"))
+        elif (not paused and silent <= MISSING_S and self._advance_wall is not None
                 and now - self._advance_wall > STALL_S and not failed):
-            if sync == "on":
+            if sync == SYNC_ON:
                 out.append(Alarm("lockstep_waiting", "info", "lockstep: waiting for breath_ack"))
             else:
                 out.append(Alarm("stalled", "medium", "stalled: simulated time not advancing"))

@@ -31,7 +31,7 @@
     beds() {
       const out = {};
       for (const [ns, b] of Object.entries(state.beds)) {
-        out[ns] = { lastT: b.lastT, samples: b.t.length, breath: b.breath,
+        out[ns] = { lastT: b.lastT, samples: b.t.length, breath: b.breath, device: b.device,
                     alarms: b.alarms.map((a) => a.id), status: b.status,
                     frozen: b.frozen };
       }
@@ -54,6 +54,7 @@
     if (key === "f_rec_ei" || key === "volume_loss_fraction") return 3;
     if (key === "breath_index") return 0;
     if (key === "minute_ventilation_ml_min" || key === "larynx_resistance_cmh2o_s_l") return 0;
+    if (key === "imposed_wob_j_per_l") return 3;
     return 2;
   }
 
@@ -61,6 +62,7 @@
   class Bed {
     constructor(ns, title) {
       this.ns = ns; this.t = []; this.v = {}; this.lastT = null; this.breath = null;
+      this.device = null;
       this.trend = []; this.trendDirty = true; this.alarms = []; this.alarmKey = "";
       this.status = {}; this.frozen = false; this.ranges = {};
       for (const tr of state.layout.traces) this.v[tr.key] = [];
@@ -101,6 +103,19 @@
       this.cpapNow = el("span", "value", "–");
       cpapBox.append(this.cpapNow); cpapBox.append(el("span", "unit", "cmH2O"));
       nums.append(cpapBox);
+      // what the CPAP device measures (device_breath), shown once a sensor node publishes it
+      this.devEls = {};
+      this.devHead = el("div", "num-head", "measured by the device");
+      this.devHead.hidden = true;
+      nums.append(this.devHead);
+      for (const n of state.layout.device || []) {
+        const box = el("div", "num device"); box.dataset.device = n.key; box.hidden = true;
+        box.append(el("div", "label", n.label + " (device)"));
+        const val = el("span", "value", "–");
+        box.append(val); box.append(el("span", "unit", n.unit));
+        nums.append(box);
+        this.devEls[n.key] = { box, val };
+      }
       body.append(nums);
       root.append(body);
       if (state.controls && state.mode === "live") root.append(this.controlsPanel());
@@ -170,6 +185,16 @@
         const box = this.numEls.f_rec_ei.box;
         if (b.f_rec_ei < levels[levels.length - 1]) box.classList.add("bad");
         else if (b.f_rec_ei < levels[0]) box.classList.add("warn");
+      }
+    }
+
+    setDevice(d) {
+      this.device = d;
+      this.devHead.hidden = !d;
+      for (const n of state.layout.device || []) {
+        const ref = this.devEls[n.key];
+        ref.box.hidden = !d;
+        ref.val.textContent = d ? fmt(d[n.key], numericDigits(n.key)) : "–";
       }
     }
 
@@ -366,6 +391,7 @@
     const b = bed(ns);
     b.addSamples(data.samples, replace);
     if (data.breath !== undefined && data.breath !== null) b.setBreath(data.breath);
+    if (data.device !== undefined && data.device !== null) b.setDevice(data.device);
     if (data.trend) b.addTrend(data.trend, replace);
     b.setStatus(data.status);
   }
@@ -401,6 +427,7 @@
     b.addSamples(msg.samples, true);
     b.lastT = msg.t_s;
     b.setBreath(msg.breath);
+    b.setDevice(msg.device || null);
     b.setStatus(msg.status);
     $("bag-time").textContent = fmt(msg.t_s, 2) + " s (" + fmt(msg.t_s / 3600, 4) + " h)" +
       (msg.breath ? " · breath " + msg.breath.breaths_so_far + " of " + state.bag.breaths : "");
