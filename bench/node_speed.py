@@ -235,8 +235,10 @@ def closed_loop_once(build: Build, bag: Path, max_sim_s: float) -> list[tuple[fl
     breaths: list[tuple[float, float, bool]] = []
     try:
         p.others.append(subprocess.Popen(
+            # the CPAP level is the controller's default, 5 cmH2O (its parameter's name
+            # differs between trees: cpap_cmh2o before issue 14, cpap_pressure_cmh2o now)
             [*build.command("cpap_controller_node"), "--ros-args", "-p", "trigger_frec:=0.9",
-             "-p", "cpap_cmh2o:=5.0", "-p", "use_sim_time:=true"],
+             "-p", "use_sim_time:=true"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
 
         def on_breath(msg: BreathMetrics) -> None:

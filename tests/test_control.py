@@ -16,11 +16,11 @@ from preterm_lung_sim.control import Command
 
 class Halver:
     """A plain class (no base): CPAP 4 once the measured V_T halves; larynx on apnea."""
-    PARAMETERS = {"cpap_cmh2o": (4.0, 0.0, 30.0, False)}
+    PARAMETERS = {"cpap_pressure_cmh2o": (4.0, 0.0, 30.0, False)}
     OBSERVATIONS = ("device", "truth")
 
-    def __init__(self, cpap_cmh2o=4.0):
-        self.cpap = cpap_cmh2o
+    def __init__(self, cpap_pressure_cmh2o=4.0):
+        self.cpap = cpap_pressure_cmh2o
 
     def reset(self, context):
         self.first = None
@@ -51,10 +51,10 @@ def user_module(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> str:
 
 
 def test_load_references_and_user_classes(user_module: str) -> None:
-    th = load_controller("threshold", "trigger_frec=0.95,cpap_cmh2o=6")
-    assert th.params == {"trigger_frec": 0.95, "cpap_cmh2o": 6.0}
+    th = load_controller("threshold", "trigger_frec=0.95,cpap_pressure_cmh2o=6")
+    assert th.params == {"trigger_frec": 0.95, "cpap_pressure_cmh2o": 6.0}
     assert load_controller("pi", "{kp: 100}").params["kp"] == 100.0
-    halver = load_controller(f"{user_module}:Halver", {"cpap_cmh2o": 7})
+    halver = load_controller(f"{user_module}:Halver", {"cpap_pressure_cmh2o": 7})
     assert halver.cpap == 7.0
 
 
@@ -63,8 +63,8 @@ def test_load_references_and_user_classes(user_module: str) -> None:
     ("math:pi", None, r"'pi' is not a class"),
     ("{mod}:Missing", None, r"has no 'Missing'"),
     ("{mod}:NoDecide", None, r"lacks decide\(\)"),
-    ("{mod}:Halver", "cpap_cmh2o=31", r"^parameter 'cpap_cmh2o' = 31 is outside the allowed "
-                                      r"range \[0, 30\]$"),
+    ("{mod}:Halver", "cpap_pressure_cmh2o=31",
+     r"^parameter 'cpap_pressure_cmh2o' = 31 is outside the allowed range \[0, 30\]$"),
     ("{mod}:Halver", "gain=1", r"unknown parameter\(s\) gain"),
     ("threshold", "trigger_frec=0", r"'trigger_frec' = 0 is outside the allowed range \(0, 1\]"),
     ("threshold", "trigger_frec", r"expected name=value"),

@@ -173,9 +173,9 @@ def test_beds_have_own_clock_record_path_and_lockstep(monkeypatch: pytest.Monkey
         assert p.parameter_dict() == {"record_path": f"bags/ward_bed{i}", "breath_sync": True}
         assert k.remappings == (("/clock", f"/bed{i}/clock"),)
         assert k.parameter_dict() == {"use_sim_time": True}
-    [patient, ctrl] = plan("patient_with_controller", breath_sync="false", cpap_cmh2o="6")
+    [patient, ctrl] = plan("patient_with_controller", breath_sync="false", cpap_pressure_cmh2o="6")
     assert patient.parameter_dict() == {"breath_sync": False}
-    assert ctrl.parameter_dict() == {"cpap_cmh2o": 6.0, "use_sim_time": True}
+    assert ctrl.parameter_dict() == {"cpap_pressure_cmh2o": 6.0, "use_sim_time": True}
     assert ctrl.remappings == ()  # root namespace: /clock is the patient's clock
 
 

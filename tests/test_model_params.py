@@ -102,8 +102,8 @@ def test_v0_choice_printed_35ml_would_move_frc() -> None:
 
 
 @pytest.mark.parametrize(("setter", "value"), [
-    ("set_airway_opening_pressure", -1.0), ("set_airway_opening_pressure", float("nan")),
-    ("set_airway_opening_pressure", 31.0), ("set_larynx_resistance", 0.5),
+    ("set_cpap_pressure", -1.0), ("set_cpap_pressure", float("nan")),
+    ("set_cpap_pressure", 31.0), ("set_larynx_resistance", 0.5),
     ("set_larynx_resistance", float("inf")),
 ])
 def test_commands_outside_allowed_range_are_rejected(setter: str, value: float) -> None:

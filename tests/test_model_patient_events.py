@@ -83,7 +83,7 @@ def test_no_op_update_changes_nothing(high_cw: PatientParams, overrides: dict[st
 def test_volume_loss_state_and_commands_survive_an_update(high_cw: PatientParams) -> None:
     patient = Patient(high_cw)
     rows = patient.run_breaths(300)
-    patient.set_airway_opening_pressure(4.0)
+    patient.set_cpap_pressure(4.0)
     patient.set_larynx_resistance(150.0)
     curve = ("c_f_cmh2o", "d_f_cmh2o", "gamma")
     c_f, d_f, gamma = (patient.state[0][n] for n in curve)
@@ -135,7 +135,7 @@ def test_rate_update_sets_the_next_period(high_cw: PatientParams) -> None:
     ({"initial": {"p_el_cmh2o": 1.0}}, "'initial.p_el_cmh2o' cannot change mid-run"),
     ({"lung.c_f_cmh2o": 0.2}, "'lung.c_f_cmh2o' cannot change mid-run"),
     ({"lung.gamma": 0.9}, "volume-loss state"),
-    ({"interventions.p_ao_cmh2o": 5.0}, "set_airway_opening_pressure"),
+    ({"interventions.p_ao_cmh2o": 5.0}, "set_cpap_pressure"),
     ({"breathing.rate_window_breaths": 10}, "'breathing.rate_window_breaths'"),
     ({"breathing.a_mus_cmh2o": -1.0}, "'breathing.a_mus_cmh2o' = -1.0 is outside"),
     ({"breathing.a_mus_cmh2o": math.nan}, "'breathing.a_mus_cmh2o'"),

@@ -91,7 +91,7 @@ def test_negative_airway_opening_pressure_refused_as_parameter_and_command() -> 
         params_from_mapping({"interventions.p_ao_cmh2o": -5.0})
     with pytest.raises(ParameterError, match=r"^cpap_pressure = -5.0 cmH2O is outside the "
                                              r"allowed range \[0, 30\]$"):
-        Patient(PatientParams()).set_airway_opening_pressure(-5.0)
+        Patient(PatientParams()).set_cpap_pressure(-5.0)
 
 
 def _inside(r: Range) -> float:

@@ -66,7 +66,7 @@ def reference_runs() -> dict[str, np.ndarray]:
     # Variable rate with the scheduled apnea (at 120 s), commands and changes mid-run.
     pat = Patient(scenario_params(TABLE5["s3"], "variable_apnea"))
     keep("a1", pat, pat.advance(5.0, 0.05))
-    pat.set_airway_opening_pressure(4.0)  # mid-breath
+    pat.set_cpap_pressure(4.0)  # mid-breath
     keep("a2", pat, pat.advance(30.3))
     pat.set_larynx_resistance(200.0)
     keep("a3", pat, pat.advance(10.17, 0.1))

@@ -113,7 +113,7 @@ def replay(pauses: list[float], sampled: bool) -> tuple[np.ndarray, np.ndarray]:
     breaths, samples = [], []
     for i, t_pause in enumerate(pauses):
         if i == CPAP_AT_PAUSE + 1:
-            patient.set_airway_opening_pressure(CPAP)
+            patient.set_cpap_pressure(CPAP)
         if sampled:
             chunk = patient.advance(t_pause - patient.t_s, 0.01)
             breaths.append(chunk.breaths)

@@ -83,7 +83,7 @@ def run_loop(ros_env: dict[str, str], tmp_path: Path, name: str, rtf: float,
             diag = client.subscribe("/diagnostics", DiagnosticArray, _qos.DIAGNOSTICS_QOS)
             ctrl = start_node(pg, "cpap_controller_node", [
                 "-p", f"trigger_frec:={scenario.cpap_trigger_f_rec}",
-                "-p", f"cpap_cmh2o:={CPAP}"], log=tmp_path / "controller.log")
+                "-p", f"cpap_pressure_cmh2o:={CPAP}"], log=tmp_path / "controller.log")
             patient = start_node(pg, "patient_node", [
                 "--params-file", str(params_file), "-p", f"real_time_factor:={rtf}",
                 "-p", "stop_on_failure:=true", "-p", f"breath_sync:={str(lockstep).lower()}",

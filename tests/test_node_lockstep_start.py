@@ -41,7 +41,7 @@ WAVE = 4  # beds started at once (own namespaces): 5 waves
 MODEL = {"chest_wall.d_w_cmh2o": 0.48, "breathing.a_mus_cmh2o": 1.85,
          "upper_airway.r_u_m_cmh2o_s_l": 20.0, "upper_airway.k_u_cmh2o_s2_l2": 60.0,
          "upper_airway.expiratory_r_u_m_cmh2o_s_l": 20.0, "volume_loss.gain": 1.0}
-CPAP_CMH2O = 0.5
+CPAP_PRESSURE_CMH2O = 0.5
 FIELDS = ("breath_index", "start_time_s", "duration_s", "tidal_volume_ml", "eelv_ml",
           "f_rec_ei", "p_ao_cmh2o", "volume_loss_fraction", "failed")
 
@@ -51,8 +51,8 @@ def in_process_ttf(cpap_from_breath: int) -> float:
     engine = Engine(Scenario("lockstep", params_from_mapping(MODEL)), cut=BREATHS,
                     horizon_s=3600.0)
     if cpap_from_breath == 0:
-        engine.command(CPAP, CPAP_CMH2O)
-    outcome = engine.run(lambda _step, eng: {CPAP: CPAP_CMH2O}
+        engine.command(CPAP, CPAP_PRESSURE_CMH2O)
+    outcome = engine.run(lambda _step, eng: {CPAP: CPAP_PRESSURE_CMH2O}
                          if eng.breaths_done == cpap_from_breath else None)
     assert outcome.failed
     return float(outcome.ttf_s or 0.0)
@@ -80,7 +80,8 @@ def start_pair(pg: ProcessGroup, tmp_path: Path, i: int, params: Path,
     patient_args = [*ns, "--params-file", str(params), "-p", "real_time_factor:=0.0",
                     "-p", "publish_mode:=breaths", "-p", "breath_sync:=true",
                     "-p", "stop_on_failure:=true", "-p", f"record_path:={tmp_path / f'run{i}'}"]
-    ctrl_args = [*ns, "-p", "trigger_frec:=0.999", "-p", f"cpap_cmh2o:={CPAP_CMH2O}"]
+    ctrl_args = [*ns, "-p", "trigger_frec:=0.999",
+                 "-p", f"cpap_pressure_cmh2o:={CPAP_PRESSURE_CMH2O}"]
     starts = [("patient_node", patient_args, plog), ("cpap_controller_node", ctrl_args, clog)]
     procs = [start_node(pg, exe, args, log=log)
              for exe, args, log in (starts if patient_first else starts[::-1])]
@@ -115,7 +116,7 @@ def test_twenty_starts_give_one_run(ros_env: dict[str, str], tmp_path: Path) -> 
             ttfs.append(table[-1][1] + table[-1][2])
     assert ttfs == [expected_ttf] * STARTS
     assert all(t == tables[0] for t in tables), "breath tables differ between starts"
-    assert tables[0][0][0] == 0 and tables[0][1][FIELDS.index("p_ao_cmh2o")] == CPAP_CMH2O
+    assert tables[0][0][0] == 0 and tables[0][1][FIELDS.index("p_ao_cmh2o")] == CPAP_PRESSURE_CMH2O
 
 
 def test_ack_peer_ready_only_once_its_breath_reader_matched() -> None:

@@ -331,7 +331,7 @@ def test_bad_params_file_exits_naming_parameter(ros_env: dict[str, str], tmp_pat
 @pytest.mark.parametrize("exe,args,expect", [
     ("patient_node", ["--params-file", "@BROKEN@"], "params file"),
     ("cpap_controller_node", ["-p", "trigger_frec:=1.5"], "trigger_frec"),
-    ("cpap_controller_node", ["-p", "cpap_cmh2o:=-5.0"], "cpap_cmh2o"),
+    ("cpap_controller_node", ["-p", "cpap_pressure_cmh2o:=-5.0"], "cpap_pressure_cmh2o"),
 ])
 def test_bad_start_arguments_exit_2(ros_env: dict[str, str], tmp_path: Path, exe: str,
                                     args: list[str], expect: str) -> None:

@@ -154,7 +154,7 @@ def test_policies() -> None:
     assert th.decide({"f_rec_ei": 0.96}) is None
     assert th.decide({"f_rec_ei": 0.94}) == 5.0
     assert th.decide({"f_rec_ei": 0.5}) is None  # once
-    fixed = policies.make_policy("fixed", cpap_cmh2o=4)
+    fixed = policies.make_policy("fixed", cpap_pressure_cmh2o=4)
     assert fixed.decide({"f_rec_ei": 1.0}) == 4.0 and fixed.decide({"f_rec_ei": 1.0}) is None
     assert policies.make_policy("none").decide({"f_rec_ei": 0.0}) is None
     pi = policies.make_policy("pi", slew_cmh2o_per_breath=0.5)
@@ -214,7 +214,7 @@ def test_report_from_a_scorecard(tmp_path: Path) -> None:
     }
     series = {"t_h": np.array([0.0, 1.0]), "f_rec_ei": np.array([1.0, 0.5]),
               "eelv_ml": np.array([25.0, 24.0]), "cpap_t_h": np.array([0.0, 1.0]),
-              "cpap_cmh2o": np.array([0.0, 0.0])}
+              "cpap_pressure_cmh2o": np.array([0.0, 0.0])}
     write_reports(tmp_path, card, {("a", "mine"): series})
     html = (tmp_path / "report.html").read_text()
     assert "data:image/png;base64," in html and "src=\"plots/" not in html

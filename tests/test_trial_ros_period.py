@@ -26,8 +26,8 @@ def test_bed_with_a_decision_period_equals_the_loop(ros_env: dict[str, str],
 
     # high C_w: F_rec,EI < 0.9 after ~17 min, the threshold rule's 2 cmH2O then; fails ~20 min
     scen = parse_scenario({"name": "period", "table5": "s3", "horizon_h": 0.4,
-                           "controller_parameters": {"cpap_cmh2o": 2.0}}, "test")
-    loop = run_policy(load_controller("threshold", {"cpap_cmh2o": 2.0}), scen.resolved(),
+                           "controller_parameters": {"cpap_pressure_cmh2o": 2.0}}, "test")
+    loop = run_policy(load_controller("threshold", {"cpap_pressure_cmh2o": 2.0}), scen.resolved(),
                       "truth",
                       horizon_s=scen.horizon_s, decision_every_breaths=EVERY)
     onset = next(t for t, v in loop.cpap_commands if v > 0)

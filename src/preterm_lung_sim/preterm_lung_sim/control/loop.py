@@ -175,7 +175,7 @@ def run_policy(controller: Any, scenario: Scenario, observation: str = "truth", 
     engine = Engine(scenario, [collector, *sinks], cut, horizon_s=horizon_s)
     feed = _DeviceFeed(Device(sensor, seed, SAMPLE_RATE_HZ)) if observation == "device" \
         else None
-    controller.reset(Context(observation=observation, cpap_cmh2o=engine.commands[CPAP],
+    controller.reset(Context(observation=observation, cpap_pressure_cmh2o=engine.commands[CPAP],
                              larynx_resistance_cmh2o_s_l=engine.commands[LARYNX],
                              horizon_s=engine.horizon_s, seed=seed,
                              infant=infant or scenario.name))

@@ -9,7 +9,7 @@ runs them in process on the one simulation loop.
 * :class:`NonePolicy` -- never commands CPAP (the untreated infant).
 * :class:`FixedPolicy` -- a constant CPAP from the first breath on.
 * :class:`ThresholdPolicy` -- the paper's rule (Table 5, simulations 9-14):
-  ``cpap_cmh2o`` (5 cmH2O) once F_rec,EI falls below ``trigger_frec``
+  ``cpap_pressure_cmh2o`` (5 cmH2O) once F_rec,EI falls below ``trigger_frec``
   (reads ``truth``: F_rec,EI is not measurable at a cot side).
 * :class:`PiPolicy` -- **beyond the paper**: a bounded, slew-limited PI
   controller on F_rec,EI (see its docstring; reads ``truth``).
@@ -43,9 +43,9 @@ class NonePolicy(Policy):
 
 
 class FixedPolicy(Policy):
-    """``cpap_cmh2o`` from the end of the first breath on (one command)."""
+    """``cpap_pressure_cmh2o`` from the end of the first breath on (one command)."""
 
-    PARAMETERS = {"cpap_cmh2o": (5.0, CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, False)}
+    PARAMETERS = {"cpap_pressure_cmh2o": (5.0, CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, False)}
     OBSERVATIONS = OBSERVATION_MODES
 
     def start(self) -> None:
@@ -55,14 +55,14 @@ class FixedPolicy(Policy):
         if self.sent:
             return None
         self.sent = True
-        return self.params["cpap_cmh2o"]
+        return self.params["cpap_pressure_cmh2o"]
 
 
 class ThresholdPolicy(Policy):
-    """The paper's rule: ``cpap_cmh2o`` once F_rec,EI < ``trigger_frec`` (then held)."""
+    """The paper's rule: ``cpap_pressure_cmh2o`` once F_rec,EI < ``trigger_frec`` (then held)."""
 
     PARAMETERS = {"trigger_frec": (0.9, 0.0, 1.0, True),
-                  "cpap_cmh2o": (5.0, CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, False)}
+                  "cpap_pressure_cmh2o": (5.0, CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, False)}
 
     def start(self) -> None:
         self.sent = False
@@ -71,7 +71,7 @@ class ThresholdPolicy(Policy):
         if self.sent or not float(breath["f_rec_ei"]) < self.params["trigger_frec"]:
             return None
         self.sent = True
-        return self.params["cpap_cmh2o"]
+        return self.params["cpap_pressure_cmh2o"]
 
 
 @dataclass
@@ -158,7 +158,7 @@ class VtDropPolicy(Policy):
     noisy estimate).  Baseline = median of the first ``baseline_breaths``
     breaths; the trigger compares the median of the last ``window_breaths``
     (robust to noise and mouth-open episodes) with ``fraction`` x baseline,
-    then commands ``cpap_cmh2o`` once and holds it.  Also reads ``truth``
+    then commands ``cpap_pressure_cmh2o`` once and holds it.  Also reads ``truth``
     (the model's alveolar V_T), so the same rule can be compared both ways.
     """
 
@@ -166,7 +166,7 @@ class VtDropPolicy(Policy):
         "fraction": (0.85, 0.0, 1.0, True),
         "baseline_breaths": (60.0, 1.0, 10_000.0, False),
         "window_breaths": (30.0, 1.0, 10_000.0, False),
-        "cpap_cmh2o": (5.0, CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, False),
+        "cpap_pressure_cmh2o": (5.0, CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, False),
     }
     OBSERVATIONS = OBSERVATION_MODES
 
@@ -194,7 +194,7 @@ class VtDropPolicy(Policy):
             del self.recent[0]
         if len(self.recent) == window and _median(self.recent) < p["fraction"] * self.baseline:
             self.sent = True
-            return p["cpap_cmh2o"]
+            return p["cpap_pressure_cmh2o"]
         return None
 
 

@@ -74,7 +74,7 @@ class Context:
     """What a controller is told about a new infant (what the bed knows)."""
 
     observation: str = "truth"  # truth | device
-    cpap_cmh2o: float = 0.0  # the CPAP in force at the start
+    cpap_pressure_cmh2o: float = 0.0  # the CPAP in force at the start
     larynx_resistance_cmh2o_s_l: float = 20.0  # expiratory R_u,m in force at the start
     horizon_s: float = math.inf
     seed: int = 0  # the infant's seed (device noise); the same in every arm
@@ -85,15 +85,15 @@ class Context:
 class Command:
     """What a controller asks for after a breath (``None``: leave as is)."""
 
-    cpap_cmh2o: float | None = None
+    cpap_pressure_cmh2o: float | None = None
     larynx_resistance_cmh2o_s_l: float | None = None
     stop: bool = False  # end the run here (in process only)
 
     def as_engine(self) -> dict[str, float]:
         """The engine's command names (runner.engine.CPAP / LARYNX)."""
         out: dict[str, float] = {}
-        if self.cpap_cmh2o is not None:
-            out["cpap_pressure"] = float(self.cpap_cmh2o)
+        if self.cpap_pressure_cmh2o is not None:
+            out["cpap_pressure"] = float(self.cpap_pressure_cmh2o)
         if self.larynx_resistance_cmh2o_s_l is not None:
             out["larynx_resistance"] = float(self.larynx_resistance_cmh2o_s_l)
         if self.stop:
@@ -108,7 +108,7 @@ def as_command(value: Command | float | None) -> Command | None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise TypeError(f"a controller returned {value!r}: expected a Command, a number "
                         "(CPAP, cmH2O) or None")
-    return Command(cpap_cmh2o=float(value))
+    return Command(cpap_pressure_cmh2o=float(value))
 
 
 @runtime_checkable

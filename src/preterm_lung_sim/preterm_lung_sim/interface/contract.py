@@ -330,7 +330,7 @@ CONTROLLER_NODE_NAME = "cpap_controller"
 CONTROLLER_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("trigger_frec", "double", 0.9,
               "apply CPAP the first time F_rec,EI falls below this", 0.0, 1.0, low_open=True),
-    ParamSpec("cpap_cmh2o", "double", 5.0, "the CPAP level applied (cmH2O)",
+    ParamSpec("cpap_pressure_cmh2o", "double", 5.0, "the CPAP level applied (cmH2O)",
               CPAP_PRESSURE.low, CPAP_PRESSURE.high),
 )
 

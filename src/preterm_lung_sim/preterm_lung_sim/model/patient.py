@@ -69,7 +69,7 @@ _MID_RUN_REFUSALS: dict[str, str] = {
     "volumes": "lung volumes fix the state's domain (a_w = RV)",
     "initial": "initial conditions only act at t = 0",
     "lung": "beta, gamma, c_F and d_F start the volume-loss state the breath loop updates",
-    "interventions.p_ao_cmh2o": "it is the CPAP command; use set_airway_opening_pressure",
+    "interventions.p_ao_cmh2o": "it is the CPAP command; use set_cpap_pressure",
     "breathing.rate_window_breaths": "the V_T window of variable f is sized at start",
 }
 
@@ -165,9 +165,10 @@ class Patient:
         return self._get("r_u_m_e_cmh2o_s_ml") * units.PER_ML_TO_PER_L
 
     # --------------------------------------------------------------- commands
-    def set_airway_opening_pressure(self, p_ao_cmh2o: float) -> None:
-        """CPAP: airway-opening pressure P_ao (cmH2O), from the next instant on."""
-        self.state[0]["p_ao_cmh2o"] = check_command("cpap_pressure", p_ao_cmh2o)
+    def set_cpap_pressure(self, cpap_pressure_cmh2o: float) -> None:
+        """The ``cpap_pressure`` command (cmH2O): it sets P_ao, the pressure at the
+        airway opening (state field ``p_ao_cmh2o``), from the next instant on."""
+        self.state[0]["p_ao_cmh2o"] = check_command("cpap_pressure", cpap_pressure_cmh2o)
 
     def set_larynx_resistance(self, r_u_m_cmh2o_s_l: float) -> None:
         """Expiratory laminar upper-airway resistance R_u,m (cmH2O s/L); 200 = braking."""

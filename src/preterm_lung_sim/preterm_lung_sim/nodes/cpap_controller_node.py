@@ -2,14 +2,14 @@
 
 Subscribes to ``breath`` (BreathMetrics) and, the first time the recruited
 fraction at end-inspiration ``f_rec_ei`` falls below ``trigger_frec``,
-publishes ``cpap_pressure`` = ``cpap_cmh2o`` (std_msgs/Float64, cmH2O) once.
+publishes ``cpap_pressure`` = ``cpap_pressure_cmh2o`` (std_msgs/Float64, cmH2O) once.
 The command is latched (reliable, transient_local, depth 1: the patient's
 command QoS), so a patient that starts or restarts later still gets it.  This
 is the paper's Table 5 intervention (simulations 9-14: 5 cmH2O CPAP once
 F_rec,EI < 0.9 / 0.95 / 0.97).
 
 Parameters (:data:`..interface.contract.CONTROLLER_PARAMETERS`): ``trigger_frec``
-(default 0.9, in (0, 1]), ``cpap_cmh2o`` (default 5.0, in [0, 30]),
+(default 0.9, in (0, 1]), ``cpap_pressure_cmh2o`` (default 5.0, in [0, 30]),
 ``decision_every_breaths`` (:data:`..interface.contract.DECISION_EVERY_BREATHS`:
 decide and acknowledge only every N-th breath, as the patient's same parameter);
 ``use_sim_time`` is rclpy's (default false, as every ROS node; the launch
@@ -57,7 +57,7 @@ class CpapController(Node):
             self.declare_parameter(spec.name, spec.default, desc)
         values = {n: s.check(self.get_parameter(n).value) for n, s in SPECS.items()}
         self.trigger_frec = values["trigger_frec"]
-        self.cpap_cmh2o = values["cpap_cmh2o"]
+        self.cpap_pressure_cmh2o = values["cpap_pressure_cmh2o"]
         self.decision_every_breaths = declare_decision_period(self)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.triggered_at: float | None = None
@@ -68,7 +68,7 @@ class CpapController(Node):
         self.create_subscription(BreathMetrics, "breath", self._on_breath, _qos.BREATH_QOS)
         self.get_logger().info(
             f"waiting for F_rec,EI < {self.trigger_frec:g} on {self.resolve_topic_name('breath')}"
-            f" to apply {self.cpap_cmh2o:g} cmH2O on {self.pub.topic_name} "
+            f" to apply {self.cpap_pressure_cmh2o:g} cmH2O on {self.pub.topic_name} "
             f"(use_sim_time {self.get_parameter('use_sim_time').value})")
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -80,7 +80,7 @@ class CpapController(Node):
         except ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.trigger_frec = values.get("trigger_frec", self.trigger_frec)
-        self.cpap_cmh2o = values.get("cpap_cmh2o", self.cpap_cmh2o)
+        self.cpap_pressure_cmh2o = values.get("cpap_pressure_cmh2o", self.cpap_pressure_cmh2o)
         return SetParametersResult(successful=True)
 
     def _on_breath(self, msg: BreathMetrics) -> None:
@@ -101,13 +101,13 @@ class CpapController(Node):
                 f"(t = {msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9:.1f} s)")
         if self.triggered_at is not None or not msg.f_rec_ei < self.trigger_frec:
             return
-        self.pub.publish(Float64(data=self.cpap_cmh2o))
+        self.pub.publish(Float64(data=self.cpap_pressure_cmh2o))
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         self.triggered_at = t
         self.get_logger().info(
             f"F_rec,EI = {msg.f_rec_ei:.4f} < {self.trigger_frec:g} at breath "
             f"{msg.breath_index} (t = {t:.2f} s = {t / 3600:.4f} h): applying CPAP "
-            f"{self.cpap_cmh2o:g} cmH2O")
+            f"{self.cpap_pressure_cmh2o:g} cmH2O")
 
 
 def main(args: list[str] | None = None) -> int:

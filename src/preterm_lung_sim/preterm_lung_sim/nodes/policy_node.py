@@ -97,8 +97,8 @@ class PolicyNode(LockstepController):
         command = as_command(self.controller.decide(obs))
         if command is None:
             return
-        if command.cpap_cmh2o is not None:
-            self.publish_cpap(command.cpap_cmh2o)
+        if command.cpap_pressure_cmh2o is not None:
+            self.publish_cpap(command.cpap_pressure_cmh2o)
         if command.larynx_resistance_cmh2o_s_l is not None:
             self.publish_larynx_resistance(command.larynx_resistance_cmh2o_s_l)
 

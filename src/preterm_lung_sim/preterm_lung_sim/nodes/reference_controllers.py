@@ -7,9 +7,10 @@ every breath, so a trial against them is deterministic in lockstep):
 executable             node name              behaviour
 =====================  =====================  ==============================================
 ``none_controller``    ``none_controller``    never commands CPAP (the untreated infant)
-``fixed_controller``   ``fixed_controller``   ``cpap_cmh2o`` (5) from the end of breath 0 on
+``fixed_controller``   ``fixed_controller``   ``cpap_pressure_cmh2o`` (5) from the end of
+                                              breath 0 on
 ``threshold_controller`` ``threshold_controller`` the paper's rule (Table 5 s9-s14):
-                                              ``cpap_cmh2o`` (5) once F_rec,EI <
+                                              ``cpap_pressure_cmh2o`` (5) once F_rec,EI <
                                               ``trigger_frec`` (0.9)
 ``pi_controller``      ``pi_controller``      **beyond the paper**: bounded, slew-limited PI
                                               on F_rec,EI
@@ -61,9 +62,9 @@ class PolicyController(LockstepController):
                   "apnea": msg.apnea, "breath_index": msg.breath_index,
                   "eelv_ml": msg.eelv_ml, "failed": msg.failed}
         command = as_command(self.policy.decide(breath))
-        if command is None or command.cpap_cmh2o is None:
+        if command is None or command.cpap_pressure_cmh2o is None:
             return
-        value = command.cpap_cmh2o
+        value = command.cpap_pressure_cmh2o
         self.publish_cpap(value)
         if self.policy_name != "pi" or self.commands_sent == 1:
             t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9

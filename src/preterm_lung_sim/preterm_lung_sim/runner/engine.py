@@ -327,7 +327,7 @@ class Engine:
 
     def _apply_command(self, name: str, value: float, source: str) -> None:
         if name == CPAP:
-            self.patient.set_airway_opening_pressure(value)
+            self.patient.set_cpap_pressure(value)
         else:
             self.patient.set_larynx_resistance(value)
         old = self.commands[name]
@@ -462,7 +462,7 @@ class Engine:
             self.offset_s = offset_s
         self._queue.clear()
         self._start(params or self.params)
-        self.patient.set_airway_opening_pressure(self.commands[CPAP])
+        self.patient.set_cpap_pressure(self.commands[CPAP])
         self.patient.set_larynx_resistance(self.commands[LARYNX])
 
 

@@ -6,7 +6,7 @@ found through the ament index):
 * ``patient_node --ros-args --params-file config/high_cw.yaml
   -p real_time_factor:=0.0 -p stop_on_failure:=true -p breath_sync:=true
   -p record_path:=bags/demo-<ts>``
-* ``cpap_controller_node --ros-args -p trigger_frec:=0.9 -p cpap_cmh2o:=5.0``
+* ``cpap_controller_node --ros-args -p trigger_frec:=0.9 -p cpap_pressure_cmh2o:=5.0``
 
 i.e. Table 5 simulation 11 (high C_w, CPAP 5 cmH2O once F_rec,EI < 0.9) closed
 over DDS, as fast as possible, in lockstep (the patient holds after each breath
@@ -274,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
                    "-p", f"breath_sync:={'false' if args.no_lockstep else 'true'}",
                    "-p", f"record_path:={bag}"]
     ctrl_cmd = [str(executable("cpap_controller_node")), "--ros-args",
-                "-p", f"trigger_frec:={args.trigger}", "-p", "cpap_cmh2o:=5.0",
+                "-p", f"trigger_frec:={args.trigger}", "-p", "cpap_pressure_cmh2o:=5.0",
                 "-p", "use_sim_time:=true"]
     print(f"demo: ROS_DOMAIN_ID={domain}, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST")
     print("demo: " + " ".join(Path(c).name if i == 0 else c for i, c in enumerate(ctrl_cmd)))

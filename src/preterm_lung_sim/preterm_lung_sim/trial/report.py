@@ -82,7 +82,7 @@ def _plot_scenario(name: str, by_label: dict[str, Any], user: str, path: Path) -
         lw, z = (2.2, 3) if label == user else (1.2, 2)
         axes[0].plot(s["t_h"], s["f_rec_ei"], lw=lw, zorder=z, label=label)
         axes[1].plot(s["t_h"], s["eelv_ml"], lw=lw, zorder=z, label=label)
-        axes[2].step(s["cpap_t_h"], s["cpap_cmh2o"], where="post", lw=lw, zorder=z,
+        axes[2].step(s["cpap_t_h"], s["cpap_pressure_cmh2o"], where="post", lw=lw, zorder=z,
                      label=label)
     axes[0].set_ylabel("F_rec,EI")
     axes[0].axhline(0.1, color="grey", lw=0.8, ls=":")

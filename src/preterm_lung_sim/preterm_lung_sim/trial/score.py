@@ -131,7 +131,7 @@ def _round(x: float | None, digits: int = 6) -> float | None:
 
 
 def score_bed(data: BedData, horizon_s: float, trigger_frec: float,
-              initial_cpap_cmh2o: float = 0.0, initial_larynx: float = 20.0,
+              initial_cpap_pressure_cmh2o: float = 0.0, initial_larynx: float = 20.0,
               reached_horizon: bool = False) -> dict[str, Any]:
     """The per-scenario scorecard entry of one bed (deterministic fields only).
 
@@ -148,7 +148,7 @@ def score_bed(data: BedData, horizon_s: float, trigger_frec: float,
     if ttf is None and reached_horizon:
         span = horizon_s
     cpap_cmds = data.commands.get("/cpap_pressure", [])
-    times, values = cpap_trace(cpap_cmds, initial_cpap_cmh2o, span)
+    times, values = cpap_trace(cpap_cmds, initial_cpap_pressure_cmh2o, span)
     widths = np.diff(times)
     levels = values[:-1]
     integral = float(np.sum(widths * levels))
@@ -167,7 +167,7 @@ def score_bed(data: BedData, horizon_s: float, trigger_frec: float,
         below = float(np.sum(dur[breathing][ve_b < baseline * 2.0 / 3.0]))
     changes = 0
     applied = 0
-    for topic, initial in (("/cpap_pressure", initial_cpap_cmh2o),
+    for topic, initial in (("/cpap_pressure", initial_cpap_pressure_cmh2o),
                            ("/larynx_resistance", initial_larynx)):
         current = initial
         for t, v in data.commands.get(topic, []):
@@ -197,8 +197,8 @@ def score_bed(data: BedData, horizon_s: float, trigger_frec: float,
         "cpap_onset_s": _round(onset, 3),
         "f_rec_ei_at_onset": _round(frec_onset, 5),
         "cpap_mean_cmh2o": _round(integral / span if span > 0 else 0.0, 4),
-        "cpap_max_cmh2o": _round(float(np.max(levels)) if levels.size else initial_cpap_cmh2o,
-                                 4),
+        "cpap_max_cmh2o": _round(float(np.max(levels)) if levels.size
+                                 else initial_cpap_pressure_cmh2o, 4),
         "pressure_time_product_cmh2o_h": _round(integral / 3600.0, 4),
         "time_above_8_cmh2o_s": _round(above, 3),
         "baseline_minute_ventilation_ml_min": _round(baseline, 2),
@@ -215,7 +215,7 @@ def score_bed(data: BedData, horizon_s: float, trigger_frec: float,
     }
 
 
-def series(data: BedData, horizon_s: float, initial_cpap_cmh2o: float = 0.0,
+def series(data: BedData, horizon_s: float, initial_cpap_pressure_cmh2o: float = 0.0,
            max_points: int = 4000) -> dict[str, np.ndarray]:
     """Decimated series for the plots: t (h), F_rec,EI, EELV; the CPAP step trace."""
     keep = data.t_end_s <= horizon_s + EPS_S
@@ -225,11 +225,11 @@ def series(data: BedData, horizon_s: float, initial_cpap_cmh2o: float = 0.0,
     if t.size and idx[-1] != t.size - 1:
         idx = np.append(idx, t.size - 1)
     end = float(t[-1]) if t.size else 0.0
-    times, values = cpap_trace(data.commands.get("/cpap_pressure", []), initial_cpap_cmh2o,
+    times, values = cpap_trace(data.commands.get("/cpap_pressure", []), initial_cpap_pressure_cmh2o,
                                end)
     return {"t_h": t[idx] / 3600.0, "f_rec_ei": data.f_rec_ei[keep][idx],
             "eelv_ml": data.eelv_ml[keep][idx], "cpap_t_h": times / 3600.0,
-            "cpap_cmh2o": values}
+            "cpap_pressure_cmh2o": values}
 
 
 def time_gained(this: dict[str, Any], ref: dict[str, Any] | None) -> dict[str, Any] | None:
