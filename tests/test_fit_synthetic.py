@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from preterm_lung_sim.cohort.survival import KaplanMeier
 from preterm_lung_sim.fitting import forecast as fc
 from preterm_lung_sim.fitting.data import prepare
 from preterm_lung_sim.fitting.fit import fit_recording
@@ -89,11 +90,22 @@ def test_flow_and_pes_fit_profile_and_scenario(fitted, tmp_path):
 
 def test_forecast_runs_every_policy(fitted, tmp_path):
     _, res = fitted
-    pols = fc.policies([0.95], [5.0])
+    # a policy setting no infant can take: every row is the cohort's ``invalid``, reported
+    broken = fc.Policy("broken", {"volumes.rv_ml": 1e6})
+    pols = [*fc.policies([0.95], [5.0]), broken]
     summary = fc.forecast(res, pols, n=3, seed=2, max_hours=1.0, progress=False)
-    assert list(summary["policies"]) == ["none", "cpap_trigger_0.95", "cpap_fixed_5"]
+    assert list(summary["policies"]) == ["none", "cpap_trigger_0.95", "cpap_fixed_5", "broken"]
     none = summary["policies"]["none"]
     assert none["failed"] + none["censored"] + none["invalid"] == 3
+    assert len(none["not_run"]) == none["invalid"]
+    bad = summary["policies"]["broken"]
+    assert bad["failed"] == bad["censored"] == 0 and bad["not_run_by_status"] == {"invalid": 3}
+    assert [r["infant"] for r in bad["not_run"]] == [0, 1, 2]
+    assert all("rv_ml" in r["message"] for r in bad["not_run"]), bad["not_run"]
+    assert bad["ttf_hours"] == [None, None, None]
+    # the project's one Kaplan-Meier (cohort/survival.py), with its bands
+    assert all(isinstance(km, KaplanMeier) for km in summary["curves"].values())
+    assert len(none["survival"]["lower"]) == len(none["survival"]["surviving"])
     assert none["failed"] >= 1  # high-C_w infants fail within the hour without CPAP
     ttf_none = [t for t in none["ttf_hours"] if t is not None]
     ttf_cpap = summary["policies"]["cpap_trigger_0.95"]["ttf_hours"]

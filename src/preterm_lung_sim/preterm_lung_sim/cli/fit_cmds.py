@@ -138,11 +138,17 @@ def _text(result: dict[str, Any]) -> str:
     lines.append("at prior (not informed by this recording): "
                  + ", ".join(result["at_prior"]))
     if "forecast" in result:
-        lines.append("forecast (median TTF h, failed/censored):")
+        lines.append("forecast (median TTF h, failed/censored; infants that could not run "
+                     "are left out of the Kaplan-Meier):")
         for name, p in result["forecast"]["policies"].items():
             med = p["quantiles_hours"].get("0.5")
             horizon = result["forecast"]["max_hours"]
             shown = f"> {horizon:g}" if med is None else f"{med:.3f}"
-            lines.append(f"  {name:24s} {shown:>8s}  {p['failed']}/{p['censored']}")
+            line = f"  {name:24s} {shown:>8s}  {p['failed']}/{p['censored']}"
+            if p["not_run"]:
+                first = p["not_run"][0]
+                counts = ", ".join(f"{v} {k}" for k, v in p["not_run_by_status"].items())
+                line += f"; not run: {counts} (infant {first['infant']}: {first['message']})"
+            lines.append(line)
     lines.append(f"report: {result['report']}; scenario: {result['scenario']}")
     return "\n".join(lines)

@@ -6,10 +6,12 @@
 the model's defaults), so ``preterm-lung simulate FIT.yaml`` runs the twin.
 
 :func:`forecast` samples a cohort around the fit and runs every infant under
-every policy to failure (90% volume loss) or the horizon, each through the
-engine (:func:`preterm_lung_sim.runner.engine.run_scenario`), and summarises
-the time to failure per policy by Kaplan-Meier
-(:func:`preterm_lung_sim.cohort.survival.kaplan_meier`, censoring at the horizon).
+every policy to failure (90% volume loss) or the horizon as a row of the cohort's
+(:func:`preterm_lung_sim.cohort.worker.run_batch`, the function the cohort's Dask
+workers run: the one loop, status ``ok`` or ``invalid`` / ``solver_error`` / ``error``
+with its reason), in this process with a progress bar, and summarises the time to
+failure per policy by Kaplan-Meier (:func:`preterm_lung_sim.cohort.survival.kaplan_meier`,
+censoring at the horizon); rows that did not run are counted and their reasons kept.
 
 Sampling (``uncertainty``): ``with-prior`` (default) draws the parameters left
 at their prior from their prior uncertainty and the fitted ones from the
@@ -39,15 +41,9 @@ import yaml
 from tqdm import tqdm
 
 from preterm_lung_sim.cohort.survival import kaplan_meier
-from preterm_lung_sim.interface.scenario import Event, Scenario
-from preterm_lung_sim.model.params import (
-    ParameterError,
-    PatientParams,
-    params_from_mapping,
-    to_flat_dict,
-)
-from preterm_lung_sim.model.patient import SolverError
-from preterm_lung_sim.runner.engine import run_scenario
+from preterm_lung_sim.cohort.worker import Batch, run_batch
+from preterm_lung_sim.interface.scenario import Event
+from preterm_lung_sim.model.params import PatientParams, to_flat_dict
 
 from .errors import FitError
 from .fit import FitResult
@@ -140,46 +136,61 @@ def sample_infants(res: FitResult, n: int, seed: int, uncertainty: str = "with-p
 def forecast(res: FitResult, pols: list[Policy], n: int = 50, seed: int = 1,
              max_hours: float = 12.0, uncertainty: str = "with-prior",
              progress: bool = True) -> dict[str, Any]:
-    """Run the sampled infants under every policy; Kaplan-Meier TTF per policy."""
+    """Run the sampled infants under every policy; Kaplan-Meier TTF per policy.
+
+    Every run is a row of the cohort's (:func:`preterm_lung_sim.cohort.worker.run_batch`,
+    one :class:`~preterm_lung_sim.cohort.worker.Batch` per infant and policy: the
+    function the cohort's Dask workers run): status ``ok``, or ``invalid`` /
+    ``solver_error`` / ``error`` with the reason. Rows that are not ``ok`` have no TTF and
+    are left out of the Kaplan-Meier; each policy's summary counts them by status and
+    keeps their reasons (``not_run``).
+    """
 
     if uncertainty not in ("with-prior", "jacobian"):
         raise FitError(f"--uncertainty {uncertainty!r}: must be with-prior or jacobian")
     if not (n >= 1 and max_hours > 0 and math.isfinite(max_hours)):
         raise FitError("--infants must be >= 1 and --max-hours a positive number")
     samples = sample_infants(res, n, seed, uncertainty)
+    names = tuple(samples[0])
     bar = _bar(n * len(pols), progress)
     runs: dict[str, list[dict[str, Any]]] = {p.name: [] for p in pols}
     for i, sample in enumerate(samples):
-        for pol in pols:
-            row: dict[str, Any] = {"infant": i, "status": "ok"}
-            try:
-                params = params_from_mapping({**sample, **pol.overrides}, res.params)
-                scen = Scenario(f"fit_{i}_{pol.name}", params, horizon_s=max_hours * 3600.0,
-                                events=pol.events)
-                out = run_scenario(scen, max_hours=max_hours)
-            except (ParameterError, SolverError) as exc:
-                row.update(status="invalid", message=str(exc).splitlines()[0])
-            else:
-                row.update(failed=out.failed, ttf_s=out.ttf_s, observed_s=out.simulated_s)
-            runs[pol.name].append(row)
+        for a, pol in enumerate(pols):
+            # the policy's settings join the sampled values, so a setting the sampled infant
+            # cannot take is that row's ``invalid``, as in a cohort
+            keys = names + tuple(k for k in pol.overrides if k not in sample)
+            values = {**sample, **pol.overrides}
+            batch = Batch(arm=pol.name, base=res.params, max_hours=max_hours,
+                          parameter_names=keys, patient_ids=(a * n + i,), sample_indices=(i,),
+                          values=(tuple(float(values[k]) for k in keys),), events=pol.events)
+            cols = run_batch(batch)
+            runs[pol.name].append({k: v[0] for k, v in cols.items()})
             bar(1)
     bar(0, close=True)
     summary: dict[str, Any] = {"infants": n, "seed": seed, "max_hours": max_hours,
                                "uncertainty": uncertainty, "policies": {}}
-    curves: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    curves: dict[str, Any] = {}
     for pol in pols:
         rows = [r for r in runs[pol.name] if r["status"] == "ok"]
         t = np.array([r["ttf_s"] if r["failed"] else r["observed_s"] for r in rows])
-        f = np.array([bool(r["failed"]) for r in rows])
+        f = np.array([bool(r["failed"]) for r in rows], dtype=bool)
         km = kaplan_meier(t, f)
-        kt, ks = km.t, km.surviving
-        curves[pol.name] = (kt, ks)
+        curves[pol.name] = km
         q = {f"{qq:g}": _hours(km.quantile(qq)) for qq in QUANTILES}
+        not_ok = [r for r in runs[pol.name] if r["status"] != "ok"]
+        by_status: dict[str, int] = {}
+        for r in not_ok:
+            by_status[r["status"]] = by_status.get(r["status"], 0) + 1
         summary["policies"][pol.name] = {
             "failed": int(f.sum()), "censored": int((~f).sum()),
-            "invalid": len(runs[pol.name]) - len(rows), "quantiles_hours": q,
-            "survival": {"t_hours": (kt / 3600.0).tolist(), "surviving": ks.tolist()},
-            "ttf_hours": [None if not r.get("failed") else r["ttf_s"] / 3600.0
+            "invalid": len(not_ok), "not_run_by_status": by_status,
+            "not_run": [{"infant": int(r["sample_index"]), "status": r["status"],
+                         "message": r["message"]} for r in not_ok],
+            "quantiles_hours": q,
+            "median_ci_hours": [_hours(v) for v in km.median_ci],
+            "survival": {"t_hours": (km.t / 3600.0).tolist(), "surviving": km.surviving.tolist(),
+                         "lower": km.lower.tolist(), "upper": km.upper.tolist()},
+            "ttf_hours": [None if r["status"] != "ok" or not r["failed"] else r["ttf_s"] / 3600.0
                           for r in runs[pol.name]],
         }
     summary["curves"] = curves
@@ -200,15 +211,19 @@ def plot_survival(summary: dict[str, Any], path: str | Path | None = None) -> st
 
     fig, ax = plt.subplots(figsize=(7, 4))
     horizon = summary["max_hours"]
-    for name, (kt, ks) in summary["curves"].items():
-        t = np.append(kt / 3600.0, horizon)
-        s = np.append(ks, ks[-1])
-        ax.step(t, s, where="post", label=name)
+    for k, (name, km) in enumerate(summary["curves"].items()):
+        t = np.append(km.t / 3600.0, horizon)
+        color = f"C{k % 10}"
+        ax.step(t, np.append(km.surviving, km.surviving[-1]), where="post", label=name,
+                color=color)
+        ax.fill_between(t, np.append(km.lower, km.lower[-1]), np.append(km.upper, km.upper[-1]),
+                        step="post", color=color, alpha=0.15, lw=0)
     ax.axvline(horizon, color="k", ls=":", lw=0.8)
     ax.set_xlabel("time (h)")
     ax.set_ylabel("fraction not failed")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"Kaplan-Meier, {summary['infants']} infants sampled around the fit")
+    ax.set_title(f"Kaplan-Meier (95% band), {summary['infants']} infants sampled around the "
+                 "fit", fontsize=10)
     ax.legend(fontsize=8)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")

@@ -194,11 +194,19 @@ def _forecast_html(fc: dict[str, Any]) -> str:
     if fc.get("figure"):
         rows.append(f"<img src='{fc['figure']}'>")
     rows.append("<table><tr><th class='l'>policy</th><th>failed</th><th>censored</th>"
-                "<th>median TTF (h)</th><th>25%</th><th>75%</th></tr>")
+                "<th>not run</th><th>median TTF (h)</th><th>its 95% CI</th><th>25%</th>"
+                "<th>75%</th></tr>")
     for name, p in fc["policies"].items():
         q = p["quantiles_hours"]
+        lo, hi = p.get("median_ci_hours", (None, None))
         rows.append(f"<tr><td class='l'>{esc(name)}</td><td>{p['failed']}</td>"
-                    f"<td>{p['censored']}</td><td>{_fmt(q.get('0.5'))}</td>"
+                    f"<td>{p['censored']}</td><td>{len(p['not_run'])}</td>"
+                    f"<td>{_fmt(q.get('0.5'))}</td><td>{_fmt(lo)} - {_fmt(hi)}</td>"
                     f"<td>{_fmt(q.get('0.25'))}</td><td>{_fmt(q.get('0.75'))}</td></tr>")
     rows.append("</table>")
+    not_run = [(name, r) for name, p in fc["policies"].items() for r in p["not_run"]]
+    if not_run:
+        rows.append("<p>Not run (left out of the Kaplan-Meier):</p><ul>"
+                    + "".join(f"<li>{esc(name)}, infant {r['infant']}: {esc(r['status'])}: "
+                              f"{esc(r['message'])}</li>" for name, r in not_run) + "</ul>")
     return "\n".join(rows)
