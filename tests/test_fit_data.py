@@ -60,6 +60,16 @@ def test_nan_gaps_and_clipping_are_dropped_and_reported():
     np.testing.assert_allclose(prep.flow_ml_s[~prep.flow_ok & np.isfinite(prep.flow_ml_s)], top)
 
 
+def test_an_onset_lost_in_a_nan_gap_does_not_change_the_breath_period():
+    t, f = _breathing(20.0)
+    f = f.copy()
+    f[470:560] = np.nan  # 4.7-5.6 s: the inspiration onset near 5 s is lost
+    rec = fd.Recording("mem", fd.Channel("flow", t, f), fd.Channel("p_ao", t, 0 * t))
+    prep = fd.prepare(rec)
+    assert len(prep.onsets_s) == 18  # 19 breaths in the span, one onset lost
+    assert abs(prep.period_s - 1.0) < 1e-3, prep.period_s  # (onsets - 1) gave 1.06 s
+
+
 def test_pressure_at_another_rate_is_resampled_and_steps_become_levels():
     t, f = _breathing(20.0)
     tp = np.arange(0.0, 20.0, 0.1)  # 10 Hz pressure

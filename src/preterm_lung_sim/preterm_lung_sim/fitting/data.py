@@ -102,9 +102,8 @@ class Prepared:
 
     @property
     def period_s(self) -> float:
-        """Mean breath period from the onsets."""
-        on = self.onsets_s
-        return float((on[-1] - on[0]) / (len(on) - 1))
+        """Mean breath period from the onsets (:func:`breath_period_s`)."""
+        return breath_period_s(self.onsets_s)
 
     @property
     def duration_s(self) -> float:
@@ -303,6 +302,20 @@ def inspiration_onsets(t: np.ndarray, flow: np.ndarray) -> np.ndarray:
     return np.asarray(onsets)
 
 
+def breath_period_s(onsets: np.ndarray) -> float:
+    """Mean breath period: the span of the onsets over the breaths in it.
+
+    The breaths are counted in units of the median onset interval, not as onsets - 1:
+    an onset lost in a NaN gap (the detector starts over after a gap) would otherwise
+    lengthen the period by one breath in the span (22 breaths with one lost: 57 br/min
+    for 60, and the fit started from there ended far off). Without lost onsets the count
+    is onsets - 1, as before.
+    """
+    span = float(onsets[-1] - onsets[0])
+    breaths = max(1, int(round(span / float(np.median(np.diff(onsets))))))
+    return span / breaths
+
+
 def _levels(t: np.ndarray, p_ao: np.ndarray) -> tuple[list[tuple[float, float]], list[str]]:
     """Piecewise-constant CPAP levels of P_ao (1 s running median, steps >= 0.5 cmH2O)."""
     notes: list[str] = []
@@ -396,7 +409,7 @@ def prepare(rec: Recording, max_duration_s: float | None = None) -> Prepared:
     if len(onsets) < 2:
         raise FitError(f"'{rec.source}': {t[-1] - t[0]:.2f} s of flow with {len(onsets)} "
                        "inspiration onset(s): too short for one complete breath")
-    period = float((onsets[-1] - onsets[0]) / (len(onsets) - 1))
+    period = breath_period_s(onsets)
     if period * rate < MIN_SAMPLES_PER_BREATH:
         raise FitError(f"'{rec.source}': flow at {rate:.3g} Hz has {period * rate:.1f} samples "
                        f"per breath (needs >= {MIN_SAMPLES_PER_BREATH})")
