@@ -30,7 +30,7 @@ ROSDEP_KEYS = {
     "lz4": "python3-lz4", "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm",
     "dask": "python3-dask", "distributed": "python3-distributed",
     "pyarrow": "python3-pyarrow-pip", "SALib": "python3-salib-pip", "pandas": "python3-pandas",
-    "statsmodels": "python3-statsmodels",
+    "statsmodels": "python3-statsmodels", "pyedflib": "python3-pyedflib-pip",
     "websockets": "python3-websockets", "foxglove": "python3-foxglove-sdk-pip",
 }
 

@@ -116,13 +116,28 @@ def _cli(capsys, *argv: str) -> tuple[int, str]:
     return code, err
 
 
-@pytest.mark.parametrize("case", ["short", "flat", "missing", "edf", "header"])
-def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, case):
+@pytest.mark.parametrize("case, match", [
+    ("short", "too short"), ("flat", "flat"), ("missing", "no such file"),
+    ("edf", "as EDF/BDF"), ("header", "no time, p_ao, flow column"),
+    ("clipped", "missing or clipped"), ("nan", "missing or clipped"),
+    ("irregular", "irregular"), ("no_flow_column", "no flow column"),
+])
+def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, case, match):
     t, f = _breathing(20.0)
     if case == "short":
         path = _csv(tmp_path / "s.csv", t[:50], 0 * t[:50], f[:50])
     elif case == "flat":
         path = _csv(tmp_path / "f.csv", t, 0 * t, 0 * t)
+    elif case == "clipped":  # a saturated sensor: most samples at its two extremes
+        path = _csv(tmp_path / "c.csv", t, 0 * t, np.clip(f, -1.0, 1.0))
+    elif case == "nan":  # 60% of the flow samples missing
+        path = _csv(tmp_path / "n.csv", t, 0 * t, np.where(t % 1.0 < 0.6, np.nan, f))
+    elif case == "irregular":
+        tj = t + np.random.default_rng(0).uniform(0, 0.006, len(t))
+        path = _csv(tmp_path / "i.csv", tj, 0 * t, f)
+    elif case == "no_flow_column":
+        path = tmp_path / "p.csv"
+        path.write_text("time,P_ao\n0,0\n0.01,0\n")
     elif case == "missing":
         path = tmp_path / "nope.csv"
     elif case == "edf":
@@ -136,6 +151,7 @@ def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, case):
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("preterm-lung fit: error: ")
     assert "Traceback" not in err
+    assert match in lines[0], lines[0]
 
 
 def test_cli_bag_without_the_topics_is_one_line(tmp_path, capsys):

@@ -36,6 +36,8 @@
   <exec_depend>python3-pyarrow-pip</exec_depend>
   <exec_depend>python3-salib-pip</exec_depend>
   <exec_depend>python3-statsmodels</exec_depend>
+  <!-- preterm-lung fit FILE.edf: EDF/BDF reader (pyedflib, numpy only) -->
+  <exec_depend>python3-pyedflib-pip</exec_depend>
   <!-- the bedside view (preterm-lung monitor): HTTP + WebSocket page server, Foxglove relay -->
   <exec_depend>python3-websockets</exec_depend>
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>

@@ -1,11 +1,13 @@
 """``fit``: a patient-specific twin from a pressure/flow recording (docs/fitting.md).
 
 ``preterm-lung fit RECORDING [--pressure-topic T] [--flow-topic T] [--pes-topic T]
-[--prior SCENARIO] [--out DIR] [--profile N] [--max-seconds S] [--forecast
-[--cpap-trigger F ...] [--cpap-fixed P ...] [--infants N] [--max-hours H]] [--json]``
+[--pressure-label L] [--flow-label L] [--pes-label L] [--prior SCENARIO] [--out DIR]
+[--profile N] [--max-seconds S] [--forecast [--cpap-trigger F ...] [--cpap-fixed P ...]
+[--infants N] [--max-hours H]] [--json]``
 
 RECORDING is a rosbag2 MCAP (directory or ``.mcap``; topics ``TOPIC[:FIELD]``)
-or a CSV ``time,P_ao,flow[,P_es]`` (s, cmH2O, ml/s, cmH2O). Writes into DIR:
+or a CSV ``time,P_ao,flow[,P_es]`` (s, cmH2O, ml/s, cmH2O) or an EDF/BDF file
+(signals by label, each at its own rate, units from its header). Writes into DIR:
 ``report.html`` (figures embedded), ``fit.json``, ``fitted_infant.yaml`` (a
 scenario: ``preterm-lung simulate DIR/fitted_infant.yaml``) and, with
 ``--forecast``, ``forecast.json`` and ``survival.png``. Bad input (no flow
@@ -35,8 +37,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "HTML report and the fitted infant as a scenario file; --forecast runs a cohort "
         "sampled around the fit to failure without and with CPAP.",
     )
-    p.add_argument("recording", help="rosbag2 bag (directory or .mcap) or CSV "
-                   "time,P_ao,flow[,P_es]")
+    p.add_argument("recording", help="rosbag2 bag (directory or .mcap), CSV "
+                   "time,P_ao,flow[,P_es] or EDF/BDF (.edf, .bdf)")
     p.add_argument("--pressure-topic", default=None, metavar="TOPIC[:FIELD]",
                    help="airway-opening pressure (default /state:p_ao_cmh2o)")
     p.add_argument("--flow-topic", default=None, metavar="TOPIC[:FIELD]",
@@ -45,6 +47,14 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pes-topic", default=None, metavar="TOPIC[:FIELD]",
                    help="esophageal pressure, fitted as P_pl (e.g. /state:p_pl_cmh2o); "
                    "default: not used")
+    p.add_argument("--pressure-label", default=None, metavar="LABEL",
+                   help="EDF: airway-opening pressure signal (default: the first labelled "
+                   "P_ao, Paw, Pressure, ...; cmH2O, mbar, hPa, kPa or Pa)")
+    p.add_argument("--flow-label", default=None, metavar="LABEL",
+                   help="EDF: flow signal, + = inspiration (default: the first labelled Flow, "
+                   "Airflow, ...; ml/s, L/s, L/min or ml/min)")
+    p.add_argument("--pes-label", default=None, metavar="LABEL",
+                   help="EDF: esophageal pressure signal, fitted as P_pl; default: not used")
     p.add_argument("--prior", default="auto", metavar="SCENARIO",
                    help="prior infant: a preset or scenario YAML, or 'auto' (default): the "
                    "Table 3 preset whose pre-fit (A_mus, rate free) matches best")
@@ -87,7 +97,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
     prior: Any = ({name: load_scenario(name).params for name in TABLE3_PRESETS}
                   if args.prior == "auto" else {args.prior: load_scenario(args.prior).params})
     rec = fd.read_recording(args.recording, args.pressure_topic, args.flow_topic,
-                            args.pes_topic)
+                            args.pes_topic, pressure_label=args.pressure_label,
+                            flow_label=args.flow_label, pes_label=args.pes_label)
     data = fd.prepare(rec, args.max_seconds)
     out = Path(args.out or f"fit_{Path(args.recording).stem}")
     quiet = args.json or not sys.stderr.isatty()

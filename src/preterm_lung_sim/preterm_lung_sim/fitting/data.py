@@ -8,6 +8,11 @@ Channels (units fixed, sign: flow > 0 is inspiration, into the infant):
 * ``p_es_cmh2o`` (optional): esophageal pressure, read as the model's
   pleural pressure P_pl (cmH2O): fitted when given.
 
+EDF/BDF files (``.edf``, ``.bdf``, EDF+C and BDF+C too) are read with pyedflib: a
+channel is chosen by its signal label (options, or the first label among
+:data:`_EDF_LABELS`), each at its own sample rate, converted from the unit in
+its header (:data:`FLOW_UNITS`, :data:`PRESSURE_UNITS`); discontinuous EDF+D is refused.
+
 Bags are read with the recording package (:func:`recording.analysis.topic_columns`,
 no decoding of our own). A channel is named ``TOPIC[:FIELD]``; a Float64 topic
 needs no field (``data``). Defaults: ``/state:p_ao_cmh2o`` and
@@ -31,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyedflib
 
 from preterm_lung_sim.recording.analysis import stamps_s, topic_columns
 from preterm_lung_sim.recording.bag_reader import BagError, open_bag
@@ -224,19 +230,108 @@ def read_bag(path: str | Path, pressure: str | None = None, flow: str | None = N
     return rec
 
 
+#: Default EDF signal labels (compared lower-case, spaces and underscores removed).
+_EDF_LABELS = {
+    "p_ao": ("pao", "paocmh2o", "paw", "pressure", "airwaypressure", "pmask", "pprox", "cpap"),
+    "flow": ("flow", "flowmls", "airflow", "vdot", "flowrate"),
+    "p_es": ("pes", "pescmh2o", "esophagealpressure", "oesophagealpressure", "ppl"),
+}
+#: EDF physical dimensions of flow (lower-case, no spaces) -> factor to ml/s.
+FLOW_UNITS = {"ml/s": 1.0, "l/s": 1000.0, "l/min": 1000.0 / 60.0, "lpm": 1000.0 / 60.0,
+              "ml/min": 1.0 / 60.0}
+#: EDF physical dimensions of pressure -> factor to cmH2O.
+PRESSURE_UNITS = {"cmh2o": 1.0, "mbar": 1.0197162, "hpa": 1.0197162, "kpa": 10.197162,
+                  "pa": 0.010197162}
+
+
+def _edf_key(label: str) -> str:
+    return label.strip().lower().replace(" ", "").replace("_", "").replace("-", "")
+
+
+def _edf_channel(reader: pyedflib.EdfReader, path: Path, labels: list[str], name: str,
+                 wanted: str | None, option: str) -> Channel | None:
+    keys = [_edf_key(x) for x in labels]
+    if wanted is not None:
+        if _edf_key(wanted) not in keys:
+            raise FitError(f"'{path}' has no signal labelled '{wanted}' (signals: "
+                           f"{', '.join(labels)}); give {option} LABEL")
+        i = keys.index(_edf_key(wanted))
+    else:
+        hits = [k for k, key in enumerate(keys) if key in _EDF_LABELS[name]]
+        if not hits:
+            return None
+        i = hits[0]
+    unit = reader.getPhysicalDimension(i).strip()
+    table, kind = (FLOW_UNITS, "flow") if name == "flow" else (PRESSURE_UNITS, "pressure")
+    factor = table.get(unit.lower().replace(" ", ""))
+    if factor is None:
+        raise FitError(f"'{path}' signal '{labels[i]}': unit '{unit}' is not a {kind} unit "
+                       f"this reader knows ({', '.join(table)})")
+    rate = float(reader.getSampleFrequency(i))
+    values = np.asarray(reader.readSignal(i), dtype=float) * factor
+    return Channel(name, np.arange(len(values)) / rate, values)
+
+
+def read_edf(path: str | Path, pressure: str | None = None, flow: str | None = None,
+             pes: str | None = None) -> Recording:
+    """Channels of an EDF/BDF file by signal label (see the module docstring)."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(256)
+    except OSError as exc:
+        raise FitError(f"cannot read '{path}': {exc.strerror or exc}") from None
+    if head[192:197] in (b"EDF+D", b"BDF+D"):
+        raise FitError(f"'{path}' is a discontinuous EDF+D file: export the continuous part "
+                       "(EDF+C) or a CSV")
+    try:
+        reader = pyedflib.EdfReader(str(p))
+    except OSError as exc:
+        raise FitError(f"cannot read '{path}' as EDF/BDF: {str(exc).strip()}") from None
+    try:
+        labels = [str(x) for x in reader.getSignalLabels()]
+        flow_ch = _edf_channel(reader, p, labels, "flow", flow, "--flow-label")
+        if flow_ch is None:
+            raise FitError(f"'{path}' has no flow signal (signals: {', '.join(labels)}); give "
+                           "--flow-label LABEL")
+        p_ch = _edf_channel(reader, p, labels, "p_ao", pressure, "--pressure-label")
+        if p_ch is None:
+            raise FitError(f"'{path}' has no airway-pressure signal (signals: "
+                           f"{', '.join(labels)}); give --pressure-label LABEL")
+        rec = Recording(str(path), flow_ch, p_ch)
+        if pes is not None:
+            rec.p_es = _edf_channel(reader, p, labels, "p_es", pes, "--pes-label")
+    finally:
+        reader.close()
+    return rec
+
+
 def read_recording(path: str | Path, pressure: str | None = None, flow: str | None = None,
-                   pes: str | None = None) -> Recording:
-    """A CSV file or a bag, by its name."""
+                   pes: str | None = None, *, pressure_label: str | None = None,
+                   flow_label: str | None = None, pes_label: str | None = None) -> Recording:
+    """A CSV file, an EDF/BDF file or a bag, by its name.
+
+    ``pressure``/``flow``/``pes`` are bag topics (``TOPIC[:FIELD]``); the ``*_label``
+    arguments are EDF signal labels.
+    """
     p = Path(path)
     if not p.exists():
         raise FitError(f"cannot read '{path}': no such file or directory")
+    topics = any(x is not None for x in (pressure, flow, pes))
+    labels = any(x is not None for x in (pressure_label, flow_label, pes_label))
+    is_edf = p.suffix.lower() in (".edf", ".bdf")
+    if labels and not is_edf:
+        raise FitError("--pressure-label/--flow-label/--pes-label apply to EDF files; bags "
+                       "take --pressure-topic/--flow-topic/--pes-topic, CSV files columns "
+                       "time,P_ao,flow[,P_es]")
+    if topics and (is_edf or p.suffix.lower() in (".csv", ".txt")):
+        raise FitError("--pressure-topic/--flow-topic/--pes-topic apply to bags; CSV files "
+                       "take columns time,P_ao,flow[,P_es], EDF files --pressure-label/"
+                       "--flow-label/--pes-label")
     if p.suffix.lower() in (".csv", ".txt"):
-        if any(x is not None for x in (pressure, flow, pes)):
-            raise FitError("--pressure-topic/--flow-topic/--pes-topic apply to bags, not CSV "
-                           "files (columns time,P_ao,flow[,P_es])")
         return read_csv(p)
-    if p.suffix.lower() in (".edf", ".bdf"):
-        raise FitError(f"'{path}': EDF is not supported; export time,P_ao,flow[,P_es] as CSV")
+    if is_edf:
+        return read_edf(p, pressure_label, flow_label, pes_label)
     return read_bag(p, pressure, flow, pes)
 
 
