@@ -8,8 +8,10 @@ real time) and, alternating in the same run, measures over ``--window`` wall sec
 * ``rtf_with_view``: the same with ``preterm-lung monitor`` running and its page open in
   headless chromium (Playwright, /usr/bin/chromium); ``rtf_ratio`` = with / without
   (target: ~1, the patient keeps its real-time factor);
-* ``page_fps``: frames per second the page drew (requestAnimationFrame, measured in the
-  browser; target >= 20);
+* ``page_fps``: frames per second in which the page redrew its waveform (measured in
+  the browser; it redraws only when new samples came, so at most the server's 25 frames
+  per second; target >= 20), and ``page_refresh_hz``, the browser's animation frames
+  (requestAnimationFrame) per second;
 * ``monitor_rss_mb``: the monitor's resident memory at the start and the end of the
   view phases, and the simulated time it covered (``--hold-sim-s`` keeps the view
   open until the patient has advanced that far: 3600 = an hour, ~6 min at 10x).
@@ -132,7 +134,7 @@ def main() -> None:
     clock = SimClock()
     out: dict[str, Any] = {"rtf_setting": args.rtf, "window_s": args.window,
                            "rtf_without_view": [], "rtf_with_view": [], "page_fps": [],
-                           "monitor_rss_mb": []}
+                           "page_refresh_hz": [], "monitor_rss_mb": []}
     try:
         deadline = time.monotonic() + 90
         while not clock.samples and time.monotonic() < deadline:
@@ -161,6 +163,7 @@ def main() -> None:
                 sim0 = clock.latest()
                 out["rtf_with_view"].append(round(clock.rtf(args.window), 2))
                 out["page_fps"].append(round(page.evaluate("window.monitor.fps"), 1))
+                out["page_refresh_hz"].append(round(page.evaluate("window.monitor.refreshHz"), 1))
                 while clock.latest() - sim0 < args.hold_sim_s:
                     time.sleep(1.0)
                 rss1 = psutil.Process(mon.pid).memory_info().rss / 2**20

@@ -1,14 +1,17 @@
 """The bedside view in a real browser (Debian's chromium driven by Playwright) against a
 real patient process, and the Foxglove server spoken to as Foxglove does.
 
-One patient (high C_w, 10x real time, namespace ``/icu1``) and one ``preterm-lung
-monitor --namespace /icu1 --controls --foxglove`` run for the module; the tests go
-in file order: the page loads and its waveform advances with simulated time; a
+Two beds run for the module: a patient (high C_w, 10x real time, namespace ``/icu1``)
+and, in ``/icu2``, a patient in ``publish_mode`` breaths with its waveforms and the
+trial's sensor node beside it (what a CPAP device measures, ``device_breath``), and one
+``preterm-lung monitor --namespace /icu1 --namespace /icu2 --controls --foxglove``.
+The tests go in file order: the page loads and its waveform advances with simulated
+time; the second bed shows the device-measured values ROS subscribers receive; a
 CPAP from a page without the token is refused and the patient is unchanged; with
 the token CPAP 5 reaches the patient (its applied CPAP and P_ao); pause freezes the
 waveform and resume moves it again; a page of another origin cannot open the
-monitor's WebSocket; the Foxglove client's ``state`` and ``breath`` equal what ROS
-subscribers receive; a recorded bag opened in the page shows the breaths and the TTF
+monitor's WebSocket; the Foxglove client's ``state``, ``breath`` and ``device_breath``
+equal what ROS subscribers receive; a recorded bag opened in the page shows the breaths and the TTF
 of ``preterm-lung analyze --json``.  The live and the bag screenshots of
 docs/monitor.md are written here (docs/img/).
 
@@ -39,6 +42,7 @@ CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 NS = "/icu1"
+NS_DEVICE = "/icu2"  # breaths mode + the sensor node: device_breath
 IMG = REPO / "docs" / "img"
 START_TIMEOUT = 90.0
 VIEWPORT = {"width": 1400, "height": 860}
@@ -105,23 +109,45 @@ def patient(group: ProcessGroup, bag_run: Any, tmp_path_factory: pytest.TempPath
 
 
 @pytest.fixture(scope="module")
-def ros(patient: Any) -> Iterator[RosClient]:
-    from preterm_lung_msgs.msg import BreathMetrics, RespiratoryState
+def device_bed(group: ProcessGroup, tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The second bed: a patient publishing breaths and their waveforms, and the trial's
+    sensor node turning each waveform into what the device measures."""
+    logs = tmp_path_factory.mktemp("monitor_device")
+    proc = start_node(group, "patient_node", ["--params-file", str(REPO / "config/high_cw.yaml"),
+                                              "-p", "real_time_factor:=10.0",
+                                              "-p", "publish_mode:=breaths",
+                                              "-p", "breath_waveforms:=true",
+                                              "-r", f"__ns:={NS_DEVICE}"],
+                      log=logs / "patient.log")
+    group.start([str(VENV_PY), "-m", "preterm_lung_sim.trial.sensor_node", "--ros-args",
+                 "-r", f"__ns:={NS_DEVICE}"], stdout=open(logs / "sensor.log", "w"),  # noqa: SIM115
+                stderr=subprocess.STDOUT)
+    return proc
+
+
+@pytest.fixture(scope="module")
+def ros(patient: Any, device_bed: Any) -> Iterator[RosClient]:
+    from preterm_lung_msgs.msg import BreathMetrics, DeviceBreath, RespiratoryState
+    from preterm_lung_sim.interface import contract as c
     from preterm_lung_sim.nodes import _qos
 
     client = RosClient("monitor_test_client")
     client.state = client.subscribe(f"{NS}/state", RespiratoryState, _qos.STREAM_QOS)  # type: ignore[attr-defined]
     client.breath = client.subscribe(f"{NS}/breath", BreathMetrics, _qos.BREATH_QOS)  # type: ignore[attr-defined]
+    client.device = client.subscribe(  # type: ignore[attr-defined]
+        f"{NS_DEVICE}/{c.topic('device_breath').name}", DeviceBreath, _qos.BREATH_QOS)
     client.wait_for(lambda: len(client.breath) >= 1, START_TIMEOUT, "the patient's first breath",
                     patient)
+    client.wait_for(lambda: len(client.device) >= 1, START_TIMEOUT,  # type: ignore[attr-defined]
+                    "the first device breath", device_bed)
     yield client
     client.close()
 
 
 @pytest.fixture(scope="module")
 def monitor(group: ProcessGroup, ros: RosClient) -> Monitor:
-    return Monitor(group, ["--namespace", NS, "--controls", "--foxglove",
-                           "--foxglove-port", "0"])
+    return Monitor(group, ["--namespace", NS, "--namespace", NS_DEVICE, "--controls",
+                           "--foxglove", "--foxglove-port", "0"])
 
 
 @pytest.fixture(scope="module")
@@ -189,6 +215,24 @@ def test_page_loads_and_the_waveform_follows_simulated_time(page: Any, ros: RosC
         .inner_text() != "–"
 
 
+def test_the_device_bed_shows_what_the_device_measured(page: Any, ros: RosClient) -> None:
+    key = json.dumps(NS_DEVICE)
+    _wait(page, f"(window.monitor.beds()[{key}] || {{}}).device !== undefined && "
+                f"window.monitor.beds()[{key}].device !== null", START_TIMEOUT)
+    _wait(page, f"window.monitor.beds()[{key}].samples > 100")  # its breath_waveform
+    shown = page.evaluate(f"window.monitor.beds()[{key}].device")
+    _spin_until(ros, lambda: any(m.breath_index == shown["breath_index"]  # type: ignore[attr-defined]
+                                 for m in ros.device.msgs), "that device breath over ROS")  # type: ignore[attr-defined]
+    sent = next(m for m in ros.device.msgs if m.breath_index == shown["breath_index"])  # type: ignore[attr-defined]
+    for name in ("tidal_volume_ml", "peep_cmh2o", "leak_l_min", "rate_br_min"):
+        assert shown[name] == pytest.approx(getattr(sent, name), abs=1e-4), name
+    assert 0.0 < shown["tidal_volume_ml"] < 20.0
+    box = page.locator(f'section.bed[data-bed="{NS_DEVICE}"] .num[data-device="tidal_volume_ml"]')
+    assert box.is_visible() and box.locator(".value").inner_text() != "–"
+    # the bed without a sensor node shows no device numerics
+    assert not page.locator(f'section.bed[data-bed="{NS}"] .num.device').first.is_visible()
+
+
 def test_controls_without_the_token_are_refused(page: Any, ros: RosClient,
                                                 monitor: Monitor) -> None:
     bed = page.locator(f'section.bed[data-bed="{NS}"]')
@@ -219,12 +263,15 @@ def test_cpap_5_from_the_page_reaches_the_patient(control_page: Any, ros: RosCli
     key = json.dumps(NS)
     _wait(control_page, f"window.monitor.beds()[{key}].breath.p_ao_cmh2o === 5 && "
                         f"window.monitor.beds()[{key}].status.cpap_pressure_cmh2o === 5")
-    assert bed.locator('.num[data-key="applied_cpap"] .value').inner_text() == "5.00"
+    # "CPAP applied (now)" is the newest sample's P_ao: the breath's metrics can be read
+    # a frame before the samples of its last ~0.1 s (drawn once per frame)
+    _wait(control_page, f"document.querySelector('section.bed[data-bed={json.dumps(NS)}] "
+                        f".num[data-key=\"applied_cpap\"] .value').textContent === '5.00'", 10)
     # let the trend show the step and the sweep fill, then the picture for the docs
     first = _bed(control_page)["lastT"]
     _wait(control_page, f"window.monitor.beds()[{key}].lastT > {first + 12.0}")
     IMG.mkdir(parents=True, exist_ok=True)
-    control_page.screenshot(path=str(IMG / "monitor_live.png"))
+    control_page.screenshot(path=str(IMG / "monitor_live.png"), full_page=True)
 
 
 def test_pause_freezes_the_waveform_and_resume_moves_it(control_page: Any) -> None:
@@ -240,10 +287,15 @@ def test_pause_freezes_the_waveform_and_resume_moves_it(control_page: Any) -> No
     frozen = _bed(control_page)["lastT"]
     assert frozen <= stopped + 1e-9
     assert "paused" in _bed(control_page)["alarms"]
-    # two diagnostics later (1 Hz wall) the patient is still paused and nothing moved
+    # two diagnostics later (1 Hz wall) the patient is still paused and nothing moved,
+    # and the page stopped redrawing that bed (nothing new to draw; the other bed runs on)
+    other = f"window.monitor.beds()[{json.dumps(NS_DEVICE)}].draws"
+    draws, other_draws = _bed(control_page)["draws"], control_page.evaluate(other)
     control_page.wait_for_timeout(2000)
     assert _bed(control_page)["lastT"] == frozen
     assert "stalled" not in _bed(control_page)["alarms"]
+    assert _bed(control_page)["draws"] == draws
+    assert control_page.evaluate(other) > other_draws
     bed.locator("button.btn-resume").click()
     _wait(control_page, "window.monitor.replies.some(r => r.ok && r.action === 'resume')")
     _wait(control_page, f"window.monitor.beds()[{key}].lastT > {frozen + 1.0}")
@@ -282,13 +334,16 @@ def test_another_origin_cannot_open_the_socket(browser: Any, monitor: Monitor) -
 
 
 # ------------------------------------------------------------------ Foxglove
-async def _foxglove(url: str, topics: list[str],
+async def _foxglove(url: str, topics: dict[str, int],
                     seconds: float) -> dict[str, list[tuple[int, bytes]]]:
     """Speak the Foxglove WebSocket protocol: serverInfo, advertise -> subscribe ->
-    binary messageData frames (opcode 1, subscription id, receive time, payload)."""
+    binary messageData frames (opcode 1, subscription id, receive time, payload), for
+    ``seconds`` after subscribing and until each topic has its count (at most 30 s)."""
     from websockets.asyncio.client import connect
 
     got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
+    enough = False
+    limit = time.monotonic() + 30.0
     async with connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],  # type: ignore[list-item]
                        max_size=None) as ws:
         channels: dict[str, dict[str, Any]] = {}
@@ -296,7 +351,8 @@ async def _foxglove(url: str, topics: list[str],
         deadline = None
         info = json.loads(await asyncio.wait_for(ws.recv(), 10))
         assert info["op"] == "serverInfo"
-        while deadline is None or time.monotonic() < deadline:
+        while time.monotonic() < limit and (deadline is None or time.monotonic() < deadline
+                                            or not enough):
             try:
                 msg = await asyncio.wait_for(ws.recv(), 10)
             except TimeoutError:
@@ -314,6 +370,7 @@ async def _foxglove(url: str, topics: list[str],
             elif msg[0] == 0x01:
                 sub_id, log_ns = struct.unpack_from("<IQ", msg, 1)
                 got[by_sub[sub_id]].append((log_ns, bytes(msg[13:])))
+                enough = all(len(got[t]) >= n for t, n in topics.items())
         for t in topics:
             assert channels[t]["encoding"] == "cdr" and channels[t]["schemaEncoding"] == "ros2msg"
         assert channels[f"{NS}/state"]["schemaName"] == "preterm_lung_msgs/msg/RespiratoryState"
@@ -343,25 +400,36 @@ def test_foxglove_state_and_breath_equal_what_ros_receives(monitor: Monitor,
                                                            ros: RosClient) -> None:
     from rclpy.serialization import deserialize_message
 
-    from preterm_lung_msgs.msg import BreathMetrics, RespiratoryState
+    from preterm_lung_msgs.msg import BreathMetrics, DeviceBreath, RespiratoryState
 
     url = monitor.wait_line("foxglove ws://", 10).split("foxglove ", 1)[1].strip()
-    ros.state.clear()  # type: ignore[attr-defined]
-    ros.breath.clear()  # type: ignore[attr-defined]
-    spinner = threading.Thread(target=ros.spin_for, args=(6.0,), daemon=True)
+    for rec in (ros.state, ros.breath, ros.device):  # type: ignore[attr-defined]
+        rec.clear()
+    stop = threading.Event()
+
+    def spin() -> None:  # ROS subscribers receive for as long as the Foxglove client does
+        while not stop.is_set():
+            ros.executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
-    got = _in_thread(_foxglove(url, [f"{NS}/state", f"{NS}/breath"], 3.0))
-    spinner.join()
+    least = {f"{NS}/state": 200, f"{NS}/breath": 3, f"{NS_DEVICE}/device_breath": 3}
+    try:
+        got = _in_thread(_foxglove(url, {t: 2 * n for t, n in least.items()}, 3.0))
+    finally:
+        stop.set()
+        spinner.join()
 
     def key(m: Any) -> tuple[int, int]:
         return (m.header.stamp.sec, m.header.stamp.nanosec)
 
-    for topic, cls, rec, least in ((f"{NS}/state", RespiratoryState, ros.state, 200),  # type: ignore[attr-defined]
-                                   (f"{NS}/breath", BreathMetrics, ros.breath, 2)):  # type: ignore[attr-defined]
+    for topic, cls, rec in ((f"{NS}/state", RespiratoryState, ros.state),  # type: ignore[attr-defined]
+                            (f"{NS}/breath", BreathMetrics, ros.breath),  # type: ignore[attr-defined]
+                            (f"{NS_DEVICE}/device_breath", DeviceBreath, ros.device)):  # type: ignore[attr-defined]
         ros_by_stamp = {key(m): m for m in rec.msgs}
         decoded = [(ns, deserialize_message(raw, cls)) for ns, raw in got[topic]]
         both = [(ns, m) for ns, m in decoded if key(m) in ros_by_stamp]
-        assert len(both) >= least, (topic, len(decoded), len(ros_by_stamp), len(both))
+        assert len(both) >= least[topic], (topic, len(decoded), len(ros_by_stamp), len(both))
         for log_ns, m in both:
             assert m == ros_by_stamp[key(m)], topic
             assert log_ns == key(m)[0] * 1_000_000_000 + key(m)[1]  # log time = simulated

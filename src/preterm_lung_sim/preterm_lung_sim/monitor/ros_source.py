@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import os
 import threading
 import time
 from typing import Any
@@ -64,6 +65,21 @@ def _msg_class(msgtype: str) -> Any:
     if cls is None:
         cls = _TYPES[msgtype] = message_class(msgtype)
     return cls
+
+
+def make_executor(context: Any) -> Any:
+    """rclpy's EventsExecutor (C++, no Python wait set per message: at 10x real time a
+    bed's ~1,000 state callbacks a second cost a fraction of the SingleThreadedExecutor's);
+    ``PRETERM_EXECUTOR=single``, or an rclpy without it, gives the SingleThreadedExecutor
+    (the rule of the patient and the controllers, ``nodes._startup.make_executor``)."""
+    if os.environ.get("PRETERM_EXECUTOR", "events") != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor(context=context)
+        except ImportError:
+            pass
+    return SingleThreadedExecutor(context=context)
 
 
 def srv_class(spec: c.ServiceSpec) -> Any:
@@ -139,7 +155,7 @@ class LiveSource:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node("monitor", context=self.context,
                                       start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = make_executor(self.context)
         self.executor.add_node(self.node)
         self.node.create_subscription(DiagnosticArray, c.topic("/diagnostics").name,
                                       self._on_diagnostics, _qos.DIAGNOSTICS_QOS, raw=True)

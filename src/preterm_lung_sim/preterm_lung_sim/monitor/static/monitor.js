@@ -14,7 +14,7 @@
   const params = new URLSearchParams(location.search);
   const state = {
     layout: null, mode: "", controls: false, ranges: {}, beds: {}, ws: null, token: "",
-    fps: 0, frames: 0, connected: false, replies: [], bag: null, seekBusy: false,
+    fps: 0, refreshHz: 0, frames: 0, connected: false, replies: [], bag: null, seekBusy: false,
     seekWanted: null, seq: 0,
   };
   state.token = params.get("token") || "";
@@ -25,7 +25,11 @@
   }
   // what the tests (and curious users) can read
   const api = window.monitor = {
-    get fps() { return state.fps; }, get frames() { return state.frames; },
+    // fps: frames per second in which the page redrew its canvases (a redraw happens only
+    // when something new arrived, so at most the server's frame rate); refreshHz: the
+    // browser's animation frames per second (requestAnimationFrame)
+    get fps() { return state.fps; }, get refreshHz() { return state.refreshHz; },
+    get frames() { return state.frames; },
     get connected() { return state.connected; }, get mode() { return state.mode; },
     get replies() { return state.replies.slice(); }, get bag() { return state.bag; },
     beds() {
@@ -33,7 +37,7 @@
       for (const [ns, b] of Object.entries(state.beds)) {
         out[ns] = { lastT: b.lastT, samples: b.t.length, breath: b.breath, device: b.device,
                     alarms: b.alarms.map((a) => a.id), status: b.status,
-                    frozen: b.frozen };
+                    frozen: b.frozen, draws: b.draws };
       }
       return out;
     },
@@ -64,6 +68,8 @@
       this.ns = ns; this.t = []; this.v = {}; this.lastT = null; this.breath = null;
       this.device = null;
       this.trend = []; this.trendDirty = true; this.alarms = []; this.alarmKey = "";
+      this.dirty = true;  // the waveform canvas needs a redraw
+      this.draws = 0;
       this.status = {}; this.frozen = false; this.ranges = {};
       for (const tr of state.layout.traces) this.v[tr.key] = [];
       const root = this.root = el("section", "bed");
@@ -150,9 +156,10 @@
     }
 
     addSamples(s, replace) {
-      if (replace) { this.t = []; for (const k in this.v) this.v[k] = []; }
+      if (replace) { this.t = []; for (const k in this.v) this.v[k] = []; this.dirty = true; }
       if (!s || !s.t || !s.t.length) return;
       if (this.frozen) return;
+      this.dirty = true;
       const t0 = s.t[0];
       if (this.lastT !== null && t0 < this.lastT - 1e-6 && !replace) {  // time went back
         this.t = []; for (const k in this.v) this.v[k] = [];
@@ -265,6 +272,7 @@
     }
 
     draw() {
+      this.dirty = false; this.draws++;
       const ctx = this.canvas.getContext("2d");
       const [w, h, dpr] = this.fit(this.canvas);
       ctx.fillStyle = "#000"; ctx.fillRect(0, 0, w, h);
@@ -402,6 +410,7 @@
     $("mode").textContent = msg.mode === "bag" ? "recording" :
       (msg.controls ? "live · controls on" : "live");
     $("beds").replaceChildren(); state.beds = {};
+    $("fps").hidden = msg.mode === "bag";  // a recording redraws only when moved
     if (msg.mode === "bag") {
       state.bag = msg.bag;
       $("bag-bar").hidden = false;
@@ -502,12 +511,23 @@
   }
 
   // --------------------------------------------------------------- frames
-  let fpsCount = 0, fpsT = performance.now();
+  // a canvas is redrawn only when its bed got something new (or the window was resized):
+  // the browser refreshes at ~60 Hz, the data comes at the server's frame rate
+  window.addEventListener("resize", () => {
+    for (const b of Object.values(state.beds)) { b.dirty = true; b.trendDirty = true; }
+  });
+  let fpsCount = 0, refreshCount = 0, fpsT = performance.now();
   function tick(now) {
-    for (const b of Object.values(state.beds)) b.draw();
-    state.frames++; fpsCount++;
+    let drew = false;
+    for (const b of Object.values(state.beds)) {
+      if (b.dirty || b.trendDirty) { b.draw(); drew = true; }
+    }
+    if (drew) { state.frames++; fpsCount++; }
+    refreshCount++;
     if (now - fpsT >= 1000) {
-      state.fps = fpsCount * 1000 / (now - fpsT); fpsCount = 0; fpsT = now;
+      state.fps = fpsCount * 1000 / (now - fpsT);
+      state.refreshHz = refreshCount * 1000 / (now - fpsT);
+      fpsCount = 0; refreshCount = 0; fpsT = now;
       $("fps").textContent = state.fps.toFixed(0) + " fps";
     }
     requestAnimationFrame(tick);
