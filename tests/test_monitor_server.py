@@ -175,6 +175,42 @@ def test_device_measured_values_reach_the_frame() -> None:
     assert bed.snapshot(80)["device"]["breath_index"] == 7
 
 
+def test_a_missing_patient_is_one_log_line_until_it_is_back() -> None:
+    wall = FakeWall()
+    bed = v.BedState("/bed9", wall=wall)
+    assert bed.presence() is None
+    wall.t += v.MISSING_S + 0.1
+    assert bed.presence() == "no patient on /bed9"
+    assert [bed.presence() for _ in range(5)] == [None] * 5  # once, not every frame
+    bed.add_samples(_rows(0.0, 10))
+    assert bed.presence() == "patient /bed9 is back"
+    wall.t += v.MISSING_S + 0.1
+    assert bed.presence() == "patient /bed9 silent for 3 s"
+    assert bed.presence() is None
+
+
+def test_a_new_patient_in_the_namespace_starts_a_new_view() -> None:
+    """A patient restarted in the same namespace: its time starts again at 0; the bed
+    forgets the old run (window, trend, numerics) instead of waiting, 'stalled', until the
+    new time passes the old, and the page is told (epoch)."""
+    wall = FakeWall()
+    bed = v.BedState("/bed1", wall=wall)
+    for k in range(30):
+        bed.add_samples(_rows(k * 10.0, 1000))
+        bed.add_breath({"f_rec_ei": 0.99}, k * 10.0 + 9.0)
+        bed.frame(80)
+    assert bed.sim_time_s == pytest.approx(299.99) and bed.frame(80)["status"]["epoch"] == 0
+    bed.add_breath({"f_rec_ei": 0.98}, 1.0)  # the new patient's first breath
+    bed.add_samples(_rows(0.0, 150))
+    wall.t += v.STALL_S + 0.5
+    bed.add_samples(_rows(1.5, 50))
+    frame = bed.frame(80)
+    assert frame["status"]["epoch"] == 1 and frame["status"]["sim_time_s"] == pytest.approx(1.99)
+    assert "stalled" not in [a["id"] for a in frame["status"]["alarms"]]
+    assert frame["breath"]["f_rec_ei"] == 0.98 and len(bed.trend.points) == 1
+    assert max(bed.snapshot(10_000)["samples"]["t"]) < 2.0 and bed.window_rows() <= 80
+
+
 def test_memory_is_flat_over_an_hour_of_simulated_time() -> None:
     """An hour at 100 Hz and a breath per second, read one frame per 4 s of simulated
     time (25x real time): the window and the trend stay bounded."""

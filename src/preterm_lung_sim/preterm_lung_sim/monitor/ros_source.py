@@ -286,6 +286,10 @@ class LiveSource:
 
     def frame(self, max_points: int) -> dict[str, Any] | None:
         self._decode()
+        for bed in self.beds():
+            change = bed.state.presence()
+            if change is not None:
+                self.log(f"presence{bed.state.namespace}", change)
         return {"beds": {b.state.namespace: b.state.frame(max_points) for b in self.beds()}}
 
     def seek(self, t_s: float) -> dict[str, Any]:

@@ -266,9 +266,9 @@ class MonitorServer:
         value = msg.get("value")
         ok, text = await asyncio.to_thread(self.source.control, str(msg["bed"]), msg["action"],
                                            float(value) if value is not None else None)
-        self.log(f"control-{msg['action']}", f"control from {peer}: {msg['action']} "
-                                             f"{'' if value is None else value} on "
-                                             f"{msg['bed']}: {text}")
+        what = msg["action"] if value is None else f"{msg['action']} {value}"
+        self.log(f"control-{msg['action']}", f"control from {peer}: {what} on {msg['bed']}: "
+                                             f"{text}")
         await self._reply(ws, {**reply, "ok": ok, "message": text})
 
     # ------------------------------------------------------------- broadcast

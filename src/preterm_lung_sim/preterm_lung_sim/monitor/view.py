@@ -209,6 +209,10 @@ class BedState:
         self.sim_time_s: float | None = None
         self._advance_wall: float | None = None
         self.messages = 0
+        self._missing = False
+        self.epoch = 0  # +1 whenever the bed's simulated time starts again (a new patient)
+        self._last_sample_t: float | None = None
+        self._last_breath_t: float | None = None
 
     # ----------------------------------------------------------- feeding (ROS side)
     def _seen(self, t_s: float | None) -> None:
@@ -220,17 +224,33 @@ class BedState:
             self.sim_time_s = t_s
             self._advance_wall = now
 
+    def _restart(self) -> None:
+        """Simulated time went back on an ordered stream: a new patient in this namespace
+        (restarted, or a replay): forget the old run's window, trend and numerics."""
+        self.epoch += 1
+        self._pending, self._window = [], deque()
+        self.trend, self._trend_new = Trend(), []
+        self.breath = self.device = None
+        self.sim_time_s = self._advance_wall = None
+        self._last_sample_t = self._last_breath_t = None
+
     def add_samples(self, rows: np.ndarray) -> None:
         """Rows (t_s, *WAVE_FIELDS) in simulated time order."""
         if len(rows) == 0:
             return
         with self._lock:
+            if self._last_sample_t is not None and rows[0, 0] < self._last_sample_t - 1e-6:
+                self._restart()
+            self._last_sample_t = float(rows[-1, 0])
             self._pending.append(np.asarray(rows, dtype=float))
             self._seen(float(rows[-1, 0]))
 
     def add_breath(self, metrics: dict[str, Any], t_end_s: float) -> None:
         """One BreathMetrics (as a field dict) stamped at the breath's end."""
         with self._lock:
+            if self._last_breath_t is not None and t_end_s < self._last_breath_t - 1e-6:
+                self._restart()
+            self._last_breath_t = t_end_s
             self.breath = {**{k: clean(v) for k, v in metrics.items()}, "t_end_s": clean(t_end_s)}
             self._breath_new = True
             point = [clean(t_end_s), *(clean(metrics.get(k)) for k in TREND_FIELDS)]
@@ -314,7 +334,8 @@ class BedState:
 
     def _status(self) -> dict[str, Any]:
         now = self.wall()
-        return {"sim_time_s": clean(self.sim_time_s), "diag_level": self.diag_level,
+        return {"sim_time_s": clean(self.sim_time_s), "epoch": self.epoch,
+                "diag_level": self.diag_level,
                 "diag_message": self.diag_message,
                 "paused": self.diag.get("paused") == "True",
                 "achieved_real_time_factor": clean(self.diag.get("achieved_real_time_factor")),
@@ -323,6 +344,19 @@ class BedState:
                     "larynx_resistance_cmh2o_s_l")),
                 "breath_sync": self.diag.get("breath_sync", ""),
                 "alarms": [a.to_dict() for a in self.alarms(now)]}
+
+    def presence(self) -> str | None:
+        """A log line when the patient goes missing (nothing for :data:`MISSING_S`) or
+        comes back; None otherwise (call once per frame from one thread)."""
+        now = self.wall()
+        with self._lock:
+            missing = [a for a in self.alarms(now) if a.id == "missing"]
+        was, self._missing = self._missing, bool(missing)
+        if missing and not was:
+            return missing[0].text
+        if was and not missing:
+            return f"patient {self.namespace} is back"
+        return None
 
     def alarms(self, now: float) -> list[Alarm]:
         """Alarm states at wall time ``now`` (call with the lock held or from one thread)."""

@@ -206,7 +206,7 @@
     }
 
     addTrend(points, replace) {
-      if (replace) this.trend = [];
+      if (replace) { this.trend = []; this.trendDirty = true; }
       if (!points || !points.length) return;
       for (const p of points) this.trend.push(p);
       if (this.trend.length > TREND_MAX) this.trend = this.trend.filter((_, i) => i % 2 === 0);
@@ -397,6 +397,12 @@
 
   function applyBed(ns, data, replace) {
     const b = bed(ns);
+    const epoch = data.status ? data.status.epoch : undefined;
+    if (epoch !== undefined && b.epoch !== undefined && epoch !== b.epoch) {
+      // a new patient in this namespace (its simulated time started again)
+      b.addSamples(null, true); b.addTrend([], true); b.setBreath(null); b.setDevice(null);
+    }
+    if (epoch !== undefined) b.epoch = epoch;
     b.addSamples(data.samples, replace);
     if (data.breath !== undefined && data.breath !== null) b.setBreath(data.breath);
     if (data.device !== undefined && data.device !== null) b.setDevice(data.device);
