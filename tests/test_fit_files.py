@@ -20,6 +20,7 @@ import numpy as np
 import pyedflib
 import pytest
 
+from preterm_lung_sim.cli.fit_cmds import _text as fit_text
 from preterm_lung_sim.cli.main import main
 from preterm_lung_sim.interface.scenario import Scenario, load_scenario
 from preterm_lung_sim.model.params import to_flat_dict
@@ -120,6 +121,18 @@ def test_csv_with_a_nan_gap_and_clipping_fits_and_says_what_was_dropped(recordin
     assert "50 NaN samples" in html and "clipped samples" in html
     assert abs(result["residual_rms"]["flow"] / NOISE_ML_S - 1.0) < 0.1
     _covers_truth(result, truth)
+    # the user sees what the recording informs and what stays at the prior: the CLI text
+    # (the same result as --json) and the report's identifiability table
+    text = fit_text(result)
+    assert "dropped/changed: flow: 50 NaN samples" in text
+    at_prior = text.split("at prior (not informed by this recording): ")[1].split("\n")[0]
+    assert sorted(at_prior.split(", ")) == sorted(result["at_prior"]) and result["at_prior"]
+    for e in result["estimates"]:
+        assert e["name"] in text and e["name"] not in at_prior
+    assert "Brun, Reichert &amp; Kuensch (2001)" in html
+    for name in result["at_prior"]:
+        assert f"<td class='l'>{name}</td>" in html
+    assert html.count("at prior: ") == len(result["at_prior"])
 
 
 def _one_line_exit_2(capsys, *argv: str) -> str:
