@@ -8,7 +8,8 @@ One noisy 24 s high-C_w recording from the engine (CPAP 4 cmH2O) is written
 
 and each is fitted through the CLI (``--prior high_cw --profile 0``, a few seconds):
 the units are converted, the slower channels resampled, the NaN and clipped samples
-dropped, and the report says so. Bad EDF input is one line and exit 2.
+dropped, and the report says so; the CSV's fit also runs a small ``--forecast``. Bad
+EDF input is one line and exit 2.
 """
 
 from __future__ import annotations
@@ -114,7 +115,8 @@ def test_csv_with_a_nan_gap_and_clipping_fits_and_says_what_was_dropped(recordin
     path = tmp_path / "gappy.csv"
     np.savetxt(path, np.column_stack([t, p_ao, flow]), delimiter=",", fmt="%.9g",
                header="time,P_ao,flow", comments="")
-    result = _fit(capsys, path, tmp_path / "fit")
+    result = _fit(capsys, path, tmp_path / "fit", "--forecast", "--cpap-fixed", "5",
+                  "--infants", "2", "--max-hours", "0.05")
     notes = " ".join(result["notes"])
     assert "50 NaN samples" in notes and "clipped samples" in notes, notes
     html = (tmp_path / "fit" / "report.html").read_text()
@@ -133,6 +135,15 @@ def test_csv_with_a_nan_gap_and_clipping_fits_and_says_what_was_dropped(recordin
     for name in result["at_prior"]:
         assert f"<td class='l'>{name}</td>" in html
     assert html.count("at prior: ") == len(result["at_prior"])
+    # the forecast through the CLI: its files, its report section, its lines in the text
+    fc = result["forecast"]
+    assert list(fc["policies"]) == ["none", "cpap_fixed_5"] and fc["infants"] == 2
+    for p in fc["policies"].values():
+        assert p["failed"] + p["censored"] + p["invalid"] == 2
+    assert json.loads((tmp_path / "fit" / "forecast.json").read_text())["policies"]
+    assert (tmp_path / "fit" / "survival.png").stat().st_size > 0
+    assert "Forecast: time to failure" in html and html.count("data:image/png;base64,") >= 4
+    assert "forecast (median TTF h" in text and "cpap_fixed_5" in text
 
 
 def _one_line_exit_2(capsys, *argv: str) -> str:
