@@ -89,7 +89,7 @@ def run_bed(scenario: Any, controller: str, domain: int, every: int, executor: s
 
     from preterm_lung_sim.trial.bed import PACKAGE, Bed, BedConfig, ControllerSpec
     from preterm_lung_sim.trial.bed import package_executable as exe
-    from preterm_lung_sim.trial.suite_run import _score
+    from preterm_lung_sim.trial.suite_run import score_result
 
     shutil.rmtree(out, ignore_errors=True)
     env = {**os.environ, "PRETERM_EXECUTOR": executor}
@@ -100,7 +100,7 @@ def run_bed(scenario: Any, controller: str, domain: int, every: int, executor: s
         bed.patient_env = dict  # type: ignore[method-assign]
     load = os.getloadavg()[0]
     result = bed.run()
-    entry, _ = _score(result, scenario, config)
+    entry, _ = score_result(result, scenario, config)
     timing = bed_rtf(out / "patient.log")
     sim, wall = timing if timing else (float("nan"), float("nan"))
     return {"status": entry["status"], "ttf_s": entry.get("ttf_s"),

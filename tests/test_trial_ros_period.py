@@ -22,7 +22,7 @@ def test_bed_with_a_decision_period_equals_the_loop(ros_env: dict[str, str],
                                                     tmp_path: Path) -> None:
     from preterm_lung_sim.trial.bed import PACKAGE, Bed, BedConfig, ControllerSpec
     from preterm_lung_sim.trial.bed import package_executable as exe
-    from preterm_lung_sim.trial.suite_run import _score
+    from preterm_lung_sim.trial.suite_run import score_result
 
     # high C_w: F_rec,EI < 0.9 after ~17 min, the threshold rule's 2 cmH2O then; fails ~20 min
     scen = parse_scenario({"name": "period", "table5": "s3", "horizon_h": 0.4,
@@ -38,7 +38,7 @@ def test_bed_with_a_decision_period_equals_the_loop(ros_env: dict[str, str],
     bed = Bed(scen, ctl, tmp_path / "bed", 223, config, exe(PACKAGE, "patient_node"),
               threading.Event())
     result = bed.run()
-    entry, _ = _score(result, scen, config)
+    entry, _ = score_result(result, scen, config)
     assert result.lockstep and result.fault is None, result.fault
     assert "lockstep lost" not in " ".join(result.notes)
     assert (entry["cpap_onset_s"], entry["ttf_s"]) == (onset, ttf_s(loop))

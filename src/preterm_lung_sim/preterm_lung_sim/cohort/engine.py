@@ -17,7 +17,7 @@
   batch, and a rerun skips every patient already on disk. A worker process
   that dies takes no rows with it: the scheduler reruns its tasks elsewhere;
   a patient that kills its worker every time is a row of status ``error``
-  (:func:`_submit_all`).
+  (:func:`submit_all`).
 """
 
 from __future__ import annotations
@@ -204,7 +204,8 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
 
 
-def _threads(client: Any) -> int:
+def worker_threads(client: Any) -> int:
+    """The Dask cluster's worker threads (at least 1)."""
     info = client.scheduler_info()
     return max(1, sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()))
 
@@ -238,23 +239,23 @@ def run_cohort(spec: CohortSpec, out: str | Path, *, client: Any = None,
         except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on a worker
             raise CohortError(f"the Dask workers cannot load the model ({type(exc).__name__}: "
                                  f"{exc}); every worker needs the project installed") from None
-        threads = _threads(cl)
+        threads = worker_threads(cl)
         stats.workers = threads
         size = batch_size or spec.batch_size or auto_batch_size(remaining, threads)
         stats.batch_size = size
         batches = plan_batches(spec, done, size)
-        _submit_all(cl, batches, spec, out, stats, threads, progress, on_batch)
+        submit_all(cl, batches, spec, out, stats, threads, progress, on_batch)
         stats.worker_warmup_s = [v for v in cl.run(_worker_warmup).values()
                                  if not math.isnan(v)]
     stats.wall_s = time.perf_counter() - start
     return stats
 
 
-def _submit_all(client: Any, batches: Iterator[Any], spec: Any, out: Path,
-                stats: RunStats, threads: int, progress: bool,
-                on_batch: Callable[[RunStats], None] | None,
-                task: Callable[[Any], dict[str, list[Any]]] = run_batch,
-                types: dict[str, Any] | None = None) -> None:
+def submit_all(client: Any, batches: Iterator[Any], spec: Any, out: Path,
+               stats: RunStats, threads: int, progress: bool,
+               on_batch: Callable[[RunStats], None] | None,
+               task: Callable[[Any], dict[str, list[Any]]] = run_batch,
+               types: dict[str, Any] | None = None) -> None:
     """Keep a bounded number of ``task(batch)`` in flight; write each result as a part file.
 
     ``task`` and ``types`` (the row schema) default to the cohort's; the population

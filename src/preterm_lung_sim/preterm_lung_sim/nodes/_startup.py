@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 
 import rclpy
 import yaml
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
@@ -48,6 +49,22 @@ def probe_standard_parameters(name: str) -> None:
                               parameter_overrides=[Parameter("start_type_description_service",
                                                              value=False)])
     probe.destroy_node()
+
+
+def declare_given(node: Any, name: str, default: Any, description: str = "",
+                  allowed: str = "", read_only: bool = True) -> Any:
+    """Declare ``name`` and return its start value: the override given on the command
+    line or in a parameter file (rclpy applies it), else ``default``.
+
+    Declared with any type (``dynamic_typing``) and no range: the caller checks the value
+    and a bad one is the caller's one-line error (exit 2), not rclpy's type or range
+    exception.  ``allowed`` is shown by ``ros2 param describe``.
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=read_only,
+                                     dynamic_typing=True,
+                                     additional_constraints=f"allowed {allowed}" if allowed
+                                     else "")
+    return node.declare_parameter(name, default, descriptor).value
 
 
 def create_node(factory: Callable[[], N], tag: str,

@@ -30,7 +30,7 @@ from . import _interrupt  # noqa: F401  (first: Ctrl-C during the imports below 
 import sys
 from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, UInt32
@@ -41,6 +41,7 @@ from preterm_lung_sim.interface.contract import is_decision_breath
 from preterm_lung_sim.model.params import ParameterError
 
 from . import _qos
+from ._startup import declare_given
 from .lockstep import declare_decision_period, run_controller
 
 SPECS = {spec.name: spec for spec in contract.CONTROLLER_PARAMETERS}
@@ -51,11 +52,9 @@ class CpapController(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(contract.CONTROLLER_NODE_NAME, **kwargs)
-        for spec in SPECS.values():  # overrides are applied by rclpy, then checked here
-            desc = ParameterDescriptor(description=spec.description, dynamic_typing=True,
-                                       additional_constraints=f"allowed {spec.allowed()}")
-            self.declare_parameter(spec.name, spec.default, desc)
-        values = {n: s.check(self.get_parameter(n).value) for n, s in SPECS.items()}
+        # overrides are applied by rclpy, then checked here
+        values = {n: s.check(declare_given(self, n, s.default, s.description, s.allowed(),
+                                           read_only=False)) for n, s in SPECS.items()}
         self.trigger_frec = values["trigger_frec"]
         self.cpap_pressure_cmh2o = values["cpap_pressure_cmh2o"]
         self.decision_every_breaths = declare_decision_period(self)
@@ -112,7 +111,7 @@ class CpapController(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point ``cpap_controller_node``: init, spin, clean shutdown (exit 2 = bad input)."""
-    return run_controller(CpapController, args, "cpap_controller", ())
+    return run_controller(CpapController, args, "cpap_controller", (), sim_time=False)
 
 
 if __name__ == "__main__":

@@ -31,21 +31,20 @@ volatile, depth 100: the contract's ``BREATH_QOS``); publishes ``cpap_pressure``
 latched, accepted by every version of the patient) and ``breath_ack``
 (std_msgs/UInt32, reliable, volatile).  The ack publisher is created last:
 once it is visible in the graph the node is fully set up (the trial's
-readiness check).  ``use_sim_time`` defaults to true.
+readiness check).  Run by :func:`run_controller`, ``use_sim_time`` defaults to true.
 """
 
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, UInt32
 
 from preterm_lung_msgs.msg import BreathMetrics
@@ -53,7 +52,7 @@ from preterm_lung_sim.interface import contract
 from preterm_lung_sim.interface.contract import is_decision_breath
 
 from . import _qos
-from ._startup import create_node, init_rclpy, make_executor, settle
+from ._startup import create_node, declare_given, init_rclpy, make_executor, settle
 
 
 class LockstepController(Node):
@@ -61,9 +60,6 @@ class LockstepController(Node):
 
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        overrides = getattr(self, "_parameter_overrides", {})
-        if "use_sim_time" not in overrides:
-            self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         self.decision_every_breaths = declare_decision_period(self)
         self.breaths_seen = 0
         self.commands_sent = 0
@@ -110,23 +106,29 @@ def declare_decision_period(node: Node) -> int:
 
     ParameterError (one line, exit 2 at start) for a value outside [1, 1000]."""
     spec = contract.DECISION_EVERY_BREATHS
-    if node.has_parameter(spec.name):  # automatically declared from an override
+    if node.has_parameter(spec.name):  # the patient declares its overrides automatically
         value = node.get_parameter(spec.name).value
     else:
-        overrides = getattr(node, "_parameter_overrides", {})
-        value = overrides[spec.name].value if spec.name in overrides else spec.default
-    value = spec.check(value)
-    if not node.has_parameter(spec.name):
-        node.declare_parameter(spec.name, value, ParameterDescriptor(
-            description=spec.description, read_only=True,
-            additional_constraints=f"allowed {spec.allowed()}"), ignore_override=True)
-    return int(value)
+        value = declare_given(node, spec.name, spec.default, spec.description, spec.allowed())
+    return int(spec.check(value))
+
+
+def sim_time_first(argv: list[str]) -> list[str]:
+    """``argv`` with ``use_sim_time:=true`` before its own arguments (rclpy's default is
+    false): rcl applies overrides in order, so a ``-p use_sim_time:=false`` or a parameter
+    file on the command line still wins."""
+    return ["--ros-args", "-p", "use_sim_time:=true", "--", *argv]
 
 
 def run_controller(factory: Callable[[], Node], args: list[str] | None, tag: str,
-                   user_errors: tuple[type[BaseException], ...] = (ValueError,)) -> int:
-    """Init rclpy, build the node, spin until SIGINT/SIGTERM; exit code (2 = bad input)."""
-    if not init_rclpy(args, tag):
+                   user_errors: tuple[type[BaseException], ...] = (ValueError,),
+                   sim_time: bool = True) -> int:
+    """Init rclpy, build the node, spin until SIGINT/SIGTERM; exit code (2 = bad input).
+
+    ``sim_time``: ``use_sim_time`` defaults to true (:func:`sim_time_first`).
+    """
+    argv = list(sys.argv if args is None else args)
+    if not init_rclpy(sim_time_first(argv) if sim_time else argv, tag):
         return 2
     node: Node | None = None
     executor: Any = None

@@ -26,8 +26,6 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor
-
 from preterm_lung_msgs.msg import BreathMetrics, DeviceBreath
 from preterm_lung_sim.control.loop import truth_observation
 from preterm_lung_sim.control.protocol import (
@@ -40,6 +38,7 @@ from preterm_lung_sim.control.protocol import (
 from preterm_lung_sim.model.breath_loop import METRIC_NAMES
 from preterm_lung_sim.sensors import DEVICE_FIELDS
 
+from ._startup import declare_given
 from .lockstep import LockstepController, run_controller
 
 NODE_NAME = "policy_node"
@@ -49,17 +48,16 @@ class PolicyNode(LockstepController):
     """A controller class (``policy``) as a lockstep node."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
-        overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
-        spec = overrides.get("policy", "")
-        params = overrides.get("policy_params", "")
+        super().__init__(NODE_NAME, **kwargs)  # declares observation (observation_topic)
+        spec = declare_given(self, "policy", "", "package.module:Class or a reference")
+        params = declare_given(self, "policy_params", "", "name=value,... of the class")
         if not isinstance(spec, str) or not spec:
             raise PolicyParameterError("parameter 'policy' is required: package.module:Class "
                                        "or a reference name")
         if not isinstance(params, str):
             raise PolicyParameterError(f"parameter 'policy_params' = {params!r}: must be text "
                                        "('name=value,...')")
-        seed = overrides.get("seed", 0)
+        seed = declare_given(self, "seed", 0, "the infant's seed (passed in the context)")
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
             raise PolicyParameterError(f"parameter 'seed' = {seed!r}: must be an integer in "
                                        "[0, 2^31)")
@@ -68,21 +66,13 @@ class PolicyNode(LockstepController):
             raise PolicyParameterError(f"policy {spec!r} reads only "
                                        f"{', '.join(observations_of(self.controller))}, not "
                                        f"{self.observation} (its OBSERVATIONS)")
-        for name, value, text in (("policy", spec, "package.module:Class or a reference"),
-                                  ("policy_params", params, "name=value,... of the class"),
-                                  ("observation", self.observation, "truth or device"),
-                                  ("seed", seed, "the infant's seed (passed in the context)")):
-            self.declare_parameter(name, value, ParameterDescriptor(description=text,
-                                                                    read_only=True),
-                                   ignore_override=True)
         self.controller.reset(Context(observation=self.observation, seed=seed,
                                       infant=self.get_name()))
         self.get_logger().info(f"policy {spec} {getattr(self.controller, 'params', '')} "
                                f"(observation {self.observation})")
 
     def observation_topic(self) -> tuple[type[Any], str]:
-        overrides = getattr(self, "_parameter_overrides", {})
-        mode = overrides["observation"].value if "observation" in overrides else "truth"
+        mode = declare_given(self, "observation", "truth", "truth or device")
         if mode not in ("truth", "device"):
             raise PolicyParameterError(f"parameter 'observation' = {mode!r}: must be truth or "
                                        "device")

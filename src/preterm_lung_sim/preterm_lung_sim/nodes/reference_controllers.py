@@ -27,12 +27,11 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-
 from preterm_lung_msgs.msg import BreathMetrics
 from preterm_lung_sim.control.policies import POLICIES, make_policy
 from preterm_lung_sim.control.protocol import PolicyParameterError, as_command
 
+from ._startup import declare_given
 from .lockstep import LockstepController, run_controller
 
 
@@ -42,15 +41,10 @@ class PolicyController(LockstepController):
     def __init__(self, policy_name: str, **kwargs: Any) -> None:
         super().__init__(f"{policy_name}_controller", **kwargs)
         cls = POLICIES[policy_name]
-        overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
-        given = {k: v for k, v in overrides.items() if k in cls.PARAMETERS}
+        given = {name: declare_given(self, name, default, name,
+                                     f"{'(' if open_lo else '['}{lo:g}, {hi:g}]")
+                 for name, (default, lo, hi, open_lo) in cls.PARAMETERS.items()}
         self.policy = make_policy(policy_name, **given)  # raises PolicyParameterError
-        for name, (_, lo, hi, open_lo) in cls.PARAMETERS.items():
-            desc = ParameterDescriptor(
-                description=f"{name}, allowed {'(' if open_lo else '['}{lo:g}, {hi:g}]",
-                dynamic_typing=True,
-                floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
-            self.declare_parameter(name, self.policy.params[name], desc, ignore_override=True)
         self.policy_name = policy_name
         self.get_logger().info(
             f"{policy_name} controller: "

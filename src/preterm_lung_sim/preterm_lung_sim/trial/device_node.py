@@ -31,12 +31,12 @@ import sys
 from typing import Any
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import Float64, UInt32
 
 from preterm_lung_msgs.msg import BreathMetrics
 from preterm_lung_sim.nodes import _qos
+from preterm_lung_sim.nodes._startup import declare_given
 from preterm_lung_sim.nodes.lockstep import run_controller
 
 PREFIX = "/_device"
@@ -61,17 +61,14 @@ class TrialDevice(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("trial_device", **kwargs)
-        overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
         self.cfg: dict[str, float] = {}
         for name, (default, lo, hi) in PARAMETERS.items():
-            value = overrides.get(name, default)
+            value = declare_given(self, name, default, name, f"[{lo:g}, {hi:g}]")
             if isinstance(value, bool) or not isinstance(value, (int, float)) \
                     or not math.isfinite(value) or not lo <= value <= hi:
                 raise DeviceParameterError(f"parameter '{name}' = {value!r} is outside the "
                                            f"allowed range [{lo:g}, {hi:g}]")
             self.cfg[name] = float(value)
-            self.declare_parameter(name, float(value), ParameterDescriptor(
-                description=f"{name}, [{lo:g}, {hi:g}]", read_only=True), ignore_override=True)
         self.rng = np.random.default_rng(int(self.cfg["noise_seed"]))
         self.queue: list[tuple[float, str, float]] = []  # (due time, topic, value)
         self.target_cpap: float | None = None
@@ -155,7 +152,8 @@ class TrialDevice(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point (started by the trial: ``python -m preterm_lung_sim.trial.device_node``)."""
-    return run_controller(TrialDevice, args, "trial_device", (DeviceParameterError,))
+    return run_controller(TrialDevice, args, "trial_device", (DeviceParameterError,),
+                          sim_time=False)
 
 
 if __name__ == "__main__":

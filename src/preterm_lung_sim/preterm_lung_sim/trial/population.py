@@ -63,7 +63,7 @@ from preterm_lung_sim.sensors import SensorConfig
 from .bed import PACKAGE, Bed, BedConfig, ControllerSpec, package_executable
 from .score import cpap_trace
 from .suite import TrialScenario
-from .suite_run import _score
+from .suite_run import score_result
 
 TRIGGER_OFF = {"interventions.cpap_trigger_f_rec": 0.0}
 STATUSES = ("ok", "invalid", "solver_error", "controller_error", "fault", "error")
@@ -276,7 +276,7 @@ def run_ros_infant(arm: ArmSpec, base_arm: Any, sampled: dict[str, float], horiz
               _worker_domain(settings), config, package_executable(PACKAGE, "patient_node"),
               threading.Event())
     result = bed.run()
-    entry, _ = _score(result, scenario, config)
+    entry, _ = score_result(result, scenario, config)
     if entry["status"] not in ("failed", "censored"):
         fault = entry.get("fault") or {}
         row.update(status="fault", message=f"{fault.get('kind', entry['status'])}: "
@@ -486,11 +486,11 @@ def run_population(spec: PopulationSpec, out: str | Path, *, client: Any = None,
         except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on a worker
             raise ParameterError(f"the Dask workers cannot load the model ({type(exc).__name__}: "
                                  f"{exc}); every worker needs the project installed") from None
-        threads = engine._threads(cl)
+        threads = engine.worker_threads(cl)
         stats.workers = threads
         size = batch_size or engine.auto_batch_size(remaining, threads)
         stats.batch_size = size
-        engine._submit_all(cl, plan(spec, done, size), spec, out, stats, threads, progress,
+        engine.submit_all(cl, plan(spec, done, size), spec, out, stats, threads, progress,
                            on_batch, task=run_population_batch, types=_types())
     stats.wall_s = time.perf_counter() - start
     return stats

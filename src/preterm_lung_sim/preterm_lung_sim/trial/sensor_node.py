@@ -17,15 +17,15 @@ import sys
 from typing import Any
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from preterm_lung_msgs.msg import BreathWaveform, DeviceBreath
 from preterm_lung_sim.interface.contract import BREATH_QOS, WAVEFORM_QOS
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.nodes import _qos
+from preterm_lung_sim.nodes._startup import declare_given
 from preterm_lung_sim.nodes.lockstep import run_controller
-from preterm_lung_sim.sensors import DEVICE_FIELDS, SENSOR_PARAM_BY_NAME, Device, SensorConfig
+from preterm_lung_sim.sensors import DEVICE_FIELDS, SENSOR_PARAMETERS, Device, SensorConfig
 
 NODE_NAME = "trial_sensor"
 
@@ -35,19 +35,13 @@ class SensorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
-        seed = overrides.pop("seed", 0)
+        seed = declare_given(self, "seed", 0, "the infant's seed", "[0, 2^31)")
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
             raise ParameterError(f"parameter 'seed' = {seed!r}: must be an integer in [0, 2^31)")
-        given = {k: v for k, v in overrides.items() if k in SENSOR_PARAM_BY_NAME}
+        given = {p.name: declare_given(self, p.name, p.default, p.description, p.allowed())
+                 for p in SENSOR_PARAMETERS}
         config = SensorConfig.make(given)  # ParameterError, one line
         self.device = Device(config, seed)
-        self.declare_parameter("seed", seed, ParameterDescriptor(read_only=True),
-                               ignore_override=True)
-        for name, value in config.values:
-            self.declare_parameter(name, value, ParameterDescriptor(
-                description=SENSOR_PARAM_BY_NAME[name].description, read_only=True),
-                ignore_override=True)
         self.pub = self.create_publisher(DeviceBreath, "device_breath", _qos.profile(BREATH_QOS))
         self.create_subscription(BreathWaveform, "breath_waveform", self._on_waveform,
                                  _qos.profile(WAVEFORM_QOS))
@@ -69,7 +63,7 @@ class SensorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point (started by a trial: ``python -m preterm_lung_sim.trial.sensor_node``)."""
-    return run_controller(SensorNode, args, NODE_NAME, (ParameterError,))
+    return run_controller(SensorNode, args, NODE_NAME, (ParameterError,), sim_time=False)
 
 
 if __name__ == "__main__":

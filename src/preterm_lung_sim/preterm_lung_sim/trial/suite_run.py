@@ -198,7 +198,7 @@ def _initial_commands(scenario: TrialScenario) -> tuple[float, float]:
     return commands[CPAP], commands[LARYNX]
 
 
-def _score(result: BedResult, scenario: TrialScenario, config: BedConfig | None = None,
+def score_result(result: BedResult, scenario: TrialScenario, config: BedConfig | None = None,
            ) -> tuple[dict[str, Any], Any]:
     """Scorecard entry + plot series of one finished bed."""
     cpap0, larynx0 = _initial_commands(scenario)
@@ -265,7 +265,7 @@ def run_trial(opts: TrialOptions) -> TrialResult:
                                          domain, status="fault",
                                          fault=Fault("trial_error", f"the trial failed to run "
                                                      f"this bed: {exc!r}", None, 0.0))
-        entries[key], plots[key] = _score(results[key], scenario, opts.bed)
+        entries[key], plots[key] = score_result(results[key], scenario, opts.bed)
         progress.note(f"{scenario.name}/{ctrl.label}: {entries[key]['status']}")
 
     with stop_on_signals(stop), ThreadPoolExecutor(max_workers=jobs) as pool:
