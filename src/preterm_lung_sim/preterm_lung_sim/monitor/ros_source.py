@@ -22,6 +22,7 @@ import math
 import os
 import threading
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -45,6 +46,11 @@ PAUSE_SERVICE, RESET_SERVICE = c.PAUSE_SERVICE.name, c.RESET_SERVICE.name
 #: What the CPAP device measures (a sensor node beside the patient publishes it).
 DEVICE_TOPIC = c.topic("device_breath").name
 DISCOVERY_S = 1.0
+#: History of the monitor's ``state`` reader (the contract's STREAM_QOS otherwise): the
+#: writer keeps 100 samples (10 ms of wall time at 10x), so a callback held up for longer
+#: (the GIL taken by the page server's JSON, the machine's load) lost samples; the reader's
+#: own cache fills in DDS's threads, without the GIL: 5,000 samples = 0.5 s of wall at 10x.
+READER_DEPTH = 5000
 SERVICE_TIMEOUT_S = 5.0
 #: Topics the page needs (simulated time comes with every one of them), and with
 #: ``clock`` and ``/diagnostics`` the ones relayed to Foxglove.  The Float64 streams are
@@ -199,7 +205,8 @@ class LiveSource:
             if spec.name not in names or spec.name == "/diagnostics":
                 continue
             topic = c.clock_topic(ns) if spec.name == "clock" else resolve(ns, spec.name)
-            qos = _qos.COMMAND_VOLATILE_QOS if spec.qos is c.COMMAND_QOS else _qos.profile(spec.qos)
+            qos = (_qos.COMMAND_VOLATILE_QOS if spec.qos is c.COMMAND_QOS else _qos.profile(
+                replace(spec.qos, depth=READER_DEPTH) if spec.qos is c.STREAM_QOS else spec.qos))
             if self.relay is not None:
                 self.relay.add(topic, spec.msg_type)
             bed.subs.append(self.node.create_subscription(
