@@ -184,34 +184,6 @@ def test_run_policy_decides_on_the_same_breaths(observation: str) -> None:
         run_policy(_Recorder(), scen, decision_every_breaths=0)
 
 
-@pytest.mark.parametrize("given,expected", [
-    ([], True),
-    (["--ros-args", "-p", "use_sim_time:=false"], False),
-    (["--ros-args", "--params-file", "@FILE@"], False),
-])
-def test_controller_executables_default_to_sim_time(ros_env: dict[str, str], tmp_path: Any,
-                                                    given: list[str], expected: bool) -> None:
-    """run_controller gives use_sim_time:=true first: the command line's own value wins."""
-    import rclpy
-
-    from preterm_lung_sim.nodes.lockstep import sim_time_first
-    from preterm_lung_sim.nodes.reference_controllers import PolicyController
-
-    params = tmp_path / "p.yaml"
-    params.write_text("/threshold_controller:\n  ros__parameters:\n    use_sim_time: false\n")
-    argv = sim_time_first(["prog", *(str(params) if a == "@FILE@" else a for a in given)])
-    ctx = rclpy.Context()
-    rclpy.init(args=argv, context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
-    try:
-        node = PolicyController("threshold", context=ctx)
-        try:
-            assert node.get_parameter("use_sim_time").value is expected
-        finally:
-            node.destroy_node()
-    finally:
-        ctx.try_shutdown()
-
-
 def test_reference_controller_takes_its_parameters(rclpy_context: Any) -> None:
     """Declared, then read: the given values reach the policy; a bad one is one line."""
     from rclpy.parameter import Parameter

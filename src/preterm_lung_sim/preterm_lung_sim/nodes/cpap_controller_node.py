@@ -111,7 +111,7 @@ class CpapController(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point ``cpap_controller_node``: init, spin, clean shutdown (exit 2 = bad input)."""
-    return run_controller(CpapController, args, "cpap_controller", (), sim_time=False)
+    return run_controller(CpapController, args, "cpap_controller", ())
 
 
 if __name__ == "__main__":

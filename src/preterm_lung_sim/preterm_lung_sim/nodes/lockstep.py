@@ -31,13 +31,14 @@ volatile, depth 100: the contract's ``BREATH_QOS``); publishes ``cpap_pressure``
 latched, accepted by every version of the patient) and ``breath_ack``
 (std_msgs/UInt32, reliable, volatile).  The ack publisher is created last:
 once it is visible in the graph the node is fully set up (the trial's
-readiness check).  Run by :func:`run_controller`, ``use_sim_time`` defaults to true.
+readiness check).  ``use_sim_time`` is rclpy's (default false, as every ROS node: no
+callback here reads the node's clock); the trial, the launch files and the demo set it
+true.
 """
 
 from __future__ import annotations
 
 import signal
-import sys
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -113,22 +114,10 @@ def declare_decision_period(node: Node) -> int:
     return int(spec.check(value))
 
 
-def sim_time_first(argv: list[str]) -> list[str]:
-    """``argv`` with ``use_sim_time:=true`` before its own arguments (rclpy's default is
-    false): rcl applies overrides in order, so a ``-p use_sim_time:=false`` or a parameter
-    file on the command line still wins."""
-    return ["--ros-args", "-p", "use_sim_time:=true", "--", *argv]
-
-
 def run_controller(factory: Callable[[], Node], args: list[str] | None, tag: str,
-                   user_errors: tuple[type[BaseException], ...] = (ValueError,),
-                   sim_time: bool = True) -> int:
-    """Init rclpy, build the node, spin until SIGINT/SIGTERM; exit code (2 = bad input).
-
-    ``sim_time``: ``use_sim_time`` defaults to true (:func:`sim_time_first`).
-    """
-    argv = list(sys.argv if args is None else args)
-    if not init_rclpy(sim_time_first(argv) if sim_time else argv, tag):
+                   user_errors: tuple[type[BaseException], ...] = (ValueError,)) -> int:
+    """Init rclpy, build the node, spin until SIGINT/SIGTERM; exit code (2 = bad input)."""
+    if not init_rclpy(args, tag):
         return 2
     node: Node | None = None
     executor: Any = None

@@ -152,8 +152,7 @@ class TrialDevice(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point (started by the trial: ``python -m preterm_lung_sim.trial.device_node``)."""
-    return run_controller(TrialDevice, args, "trial_device", (DeviceParameterError,),
-                          sim_time=False)
+    return run_controller(TrialDevice, args, "trial_device", (DeviceParameterError,))
 
 
 if __name__ == "__main__":

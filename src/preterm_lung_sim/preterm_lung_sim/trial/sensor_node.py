@@ -63,7 +63,7 @@ class SensorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point (started by a trial: ``python -m preterm_lung_sim.trial.sensor_node``)."""
-    return run_controller(SensorNode, args, NODE_NAME, (ParameterError,), sim_time=False)
+    return run_controller(SensorNode, args, NODE_NAME, (ParameterError,))
 
 
 if __name__ == "__main__":
