@@ -128,10 +128,17 @@ def main() -> None:
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
 
+    clock = SimClock()
+    time.sleep(2.0)  # discovery: another patient in this domain would spoil the figures
+    others = [f"{ns.rstrip('/')}/{n}" for n, ns in clock.node.get_node_names_and_namespaces()
+              if n != "monitor_bench"]
+    if others:
+        clock.close()
+        raise SystemExit(f"ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']} is in use ("
+                         f"{', '.join(sorted(others)[:4])}): pick a free one")
     patient = start([str(patient_exe()), "--ros-args", "--params-file", str(CONFIG),
                      "-p", f"real_time_factor:={args.rtf}"],
                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    clock = SimClock()
     out: dict[str, Any] = {"rtf_setting": args.rtf, "window_s": args.window,
                            "rtf_without_view": [], "rtf_with_view": [], "page_fps": [],
                            "page_refresh_hz": [], "monitor_rss_mb": []}
