@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 from pathlib import Path
+from types import SimpleNamespace as E
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ from conftest import REPO
 from preterm_lung_sim.control import policies
 from preterm_lung_sim.control.loop import run_policy
 from preterm_lung_sim.control.protocol import PolicyParameterError
+from preterm_lung_sim.interface import contract
+from preterm_lung_sim.trial.bed import truth_readers
 from preterm_lung_sim.trial.score import BedData, cpap_trace, score_bed, time_gained
 from preterm_lung_sim.trial.suite import SuiteError, load_suite, parse_suite
 
@@ -220,3 +223,12 @@ def test_report_from_a_scorecard(tmp_path: Path) -> None:
     assert "data:image/png;base64," in html and "src=\"plots/" not in html
     assert "(plots/a.png)" in (tmp_path / "report.md").read_text()
     assert json.loads((tmp_path / "scorecard.json").read_text())["scenarios"][0]["name"] == "a"
+
+
+def test_the_bedside_view_is_not_a_truth_reader() -> None:
+    """A monitor opened on a device trial's bed reads ``breath`` but is not the controller:
+    only other readers make the fault ``controller_reads_truth``."""
+    assert truth_readers([E(node_name=contract.MONITOR_NODE_NAME)]) == []
+    assert truth_readers([E(node_name=contract.MONITOR_NODE_NAME), E(node_name="cheat"),
+                          E(node_name="cheat")]) == ["cheat"]
+    assert truth_readers([]) == []

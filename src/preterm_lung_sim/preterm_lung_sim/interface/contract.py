@@ -278,6 +278,9 @@ def is_decision_breath(breath_index: int, every: int) -> bool:
     return (int(breath_index) + 1) % every == 0
 
 PATIENT_NODE_NAME = "patient"
+#: The bedside view's node (``preterm-lung monitor``): it reads every topic, ``breath``
+#: included, so a device trial does not count it as a controller reading the truth.
+MONITOR_NODE_NAME = "monitor"
 PATIENT_PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("real_time_factor", "double", 1.0,
               "simulated/wall speed; 0 = as fast as possible", 0.0, 1e6),

@@ -159,7 +159,7 @@ class LiveSource:
     def start(self) -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.node = rclpy.create_node("monitor", context=self.context,
+        self.node = rclpy.create_node(c.MONITOR_NODE_NAME, context=self.context,
                                       start_parameter_services=False)
         self.executor = make_executor(self.context)
         self.executor.add_node(self.node)

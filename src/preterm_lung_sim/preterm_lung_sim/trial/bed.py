@@ -174,6 +174,13 @@ def child_env(base: dict[str, str] | None, domain_id: int) -> dict[str, str]:
     return env
 
 
+def truth_readers(endpoints: Any) -> list[str]:
+    """Node names among ``breath``'s subscription endpoints (rclpy ``TopicEndpointInfo``),
+    without the bedside view (``contract.MONITOR_NODE_NAME``), which reads every topic and
+    is not the controller: a monitor opened on a device trial's bed is not a fault."""
+    return sorted({e.node_name for e in endpoints if e.node_name != c.MONITOR_NODE_NAME})
+
+
 class Monitor:
     """The trial's view of one bed's domain: /diagnostics, the graph, ``pause``."""
 
@@ -237,6 +244,10 @@ class Monitor:
 
     def subscribers(self, topic: str) -> int:
         return int(self.node.count_subscribers(topic))
+
+    def truth_readers(self) -> list[str]:
+        """The nodes reading ``breath`` (the model's truth), the bedside view excepted."""
+        return truth_readers(self.node.get_subscriptions_info_by_topic("/breath"))
 
     def resume(self, timeout_s: float) -> bool:
         """Call ``pause`` with false; True once the patient answered."""
@@ -488,10 +499,11 @@ class Bed:
                 and ctrl.poll() is None and not self.stop.is_set():
             result.notes.append("the controller subscribes to none of the patient's topics "
                                 "(open loop)")
-        if cfg.observation == "device" and monitor.subscribers("/breath") > 0:
+        readers = monitor.truth_readers() if cfg.observation == "device" else []
+        if readers:
             self._fault(result, "controller_reads_truth", "the controller subscribes to breath "
                         "(the model's truth: F_rec, c_F, ...) in a device trial; read only "
-                        "device_breath", 0.0)
+                        f"device_breath (node {', '.join(readers)})", 0.0)
             return
         lockstep = cfg.mode == "lockstep"
         acks = monitor.publishers(ACK_TOPIC) > 0
