@@ -22,6 +22,12 @@ high C_w, to failure):
 
 The machine may be shared: the 1-minute load average is printed before and
 after each part. The last line is one JSON object.
+
+``--baseline-tree REV``: instead, the same ``--ab-patients`` run serially and on 2
+workers with the package (and its ``config/``) as committed at REV and at
+``--current-rev`` (default HEAD), each extracted with ``git archive``
+(bench/baseline_tree.py) and imported by a child process of this script, in
+alternation for ``--ab-rounds`` rounds; the best of each and the ratios.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ import json
 import os
 import shutil
 import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -39,12 +46,17 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from baseline_tree import check_imports, extract, python_env
 
 from preterm_lung_sim.cohort import results
 from preterm_lung_sim.cohort.engine import open_client, run_cohort
 from preterm_lung_sim.cohort.sampling import design
 from preterm_lung_sim.cohort.spec import CohortSpec, spec_from_mapping
-from preterm_lung_sim.cohort.worker import run_patient
+
+try:
+    from preterm_lung_sim.cohort.worker import run_patient
+except ImportError:  # a --baseline-tree child of a revision before cohort/runner.py's rename
+    from preterm_lung_sim.cohort.runner import run_patient  # type: ignore[no-redef]
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLE = REPO / "config" / "cohorts" / "high_cw_variability.yaml"
@@ -146,6 +158,74 @@ def cold_1000(spec: CohortSpec, workers: int) -> dict[str, Any]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def ab_child(patients: int) -> dict[str, Any]:
+    """One round of a --baseline-tree comparison, in the package this process imports."""
+    import preterm_lung_sim
+
+    spec = high_cw_spec(patients, seed=2)
+    wall, cpu = serial_wall(spec)
+    tmp = Path(tempfile.mkdtemp(prefix="cohort-bench-"))
+    try:
+        with open_client(None, 2) as client:
+            warm = dataclasses.replace(spec, patients=2, name="warm2")
+            run_cohort(warm, tmp / "warm2", client=client, batch_size=1)
+            two = dask_run(client, spec, 2, tmp, batch_size=4)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {"package": preterm_lung_sim.__file__, "serial_wall_s": wall,
+            "serial_ms_per_patient": wall / spec.n_rows * 1e3,
+            "serial_cpu_ms_per_patient": cpu / spec.n_rows * 1e3,
+            "two_workers_wall_s": two["wall_s"], "two_workers_patients_per_s":
+            two["patients_per_s"], "load_avg_1min": load()}
+
+
+def ab_compare(args: argparse.Namespace) -> dict[str, Any]:
+    """Current and baseline trees in alternation, each round in a child process."""
+    scratch = Path(tempfile.mkdtemp(prefix="cohort-ab-"))
+    try:
+        envs = {}
+        for name, rev in (("current", args.current_rev), ("baseline", args.baseline_tree)):
+            pkg = extract(rev, scratch / name, config=True)
+            envs[name] = python_env(pkg)
+            check_imports(pkg, envs[name], "preterm_lung_sim.cohort.engine")
+        runs: dict[str, list[dict[str, Any]]] = {name: [] for name in envs}
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--ab-child",
+               "--ab-patients", str(args.ab_patients)]
+        for r in range(args.ab_rounds):
+            for name in (list(envs) if r % 2 == 0 else list(reversed(envs))):
+                out = subprocess.run(cmd, env=envs[name], check=True, capture_output=True,
+                                     text=True).stdout
+                res = json.loads(out.strip().splitlines()[-1])
+                runs[name].append(res)
+                print(f"  round {r + 1} {name}: serial {res['serial_ms_per_patient']:.1f} "
+                      f"ms/patient, 2 workers {res['two_workers_patients_per_s']:.2f} "
+                      f"patients/s  [load {res['load_avg_1min']:.2f}]", flush=True)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    result: dict[str, Any] = {"revisions": {"current": args.current_rev,
+                                            "baseline": args.baseline_tree},
+                              "patients": args.ab_patients, "rounds": runs}
+    for name, rs in runs.items():
+        result[f"{name}_serial_ms_per_patient"] = min(x["serial_ms_per_patient"] for x in rs)
+        result[f"{name}_serial_cpu_ms_per_patient"] = min(x["serial_cpu_ms_per_patient"]
+                                                          for x in rs)
+        result[f"{name}_two_workers_patients_per_s"] = max(x["two_workers_patients_per_s"]
+                                                           for x in rs)
+    result["serial_current_over_baseline"] = round(
+        result["current_serial_ms_per_patient"] / result["baseline_serial_ms_per_patient"], 3)
+    result["two_workers_throughput_current_over_baseline"] = round(
+        result["current_two_workers_patients_per_s"]
+        / result["baseline_two_workers_patients_per_s"], 3)
+    print(f"best of {args.ab_rounds}: serial ms/patient current "
+          f"{result['current_serial_ms_per_patient']:.1f} vs baseline "
+          f"{result['baseline_serial_ms_per_patient']:.1f} "
+          f"(x{result['serial_current_over_baseline']}); 2 workers patients/s current "
+          f"{result['current_two_workers_patients_per_s']:.2f} vs baseline "
+          f"{result['baseline_two_workers_patients_per_s']:.2f} "
+          f"(x{result['two_workers_throughput_current_over_baseline']})")
+    return result
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--patients", type=int, default=1000, help="big run size (default 1000)")
@@ -153,8 +233,19 @@ def main() -> int:
                     help="patients for the 1-vs-2 worker comparison (default 48)")
     ap.add_argument("--rounds", type=int, default=3,
                     help="alternating rounds of serial / 1 / 2 workers (default 3)")
+    ap.add_argument("--baseline-tree", default=None,
+                    help="compare with the package of this git revision (see above)")
+    ap.add_argument("--current-rev", default="HEAD")
+    ap.add_argument("--ab-rounds", type=int, default=3)
+    ap.add_argument("--ab-patients", type=int, default=48)
+    ap.add_argument("--ab-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started with SIGINT ignored
+    if args.ab_child or args.baseline_tree:
+        print(f"load average (1 min) at start: {load():.2f}", flush=True)
+        out = ab_child(args.ab_patients) if args.ab_child else ab_compare(args)
+        print(json.dumps(out))
+        return 0
     cores = os.cpu_count() or 1
     print(f"cores: {cores}; load average (1 min) at start: {load():.2f}")
     small = high_cw_spec(args.scaling_patients, seed=2)

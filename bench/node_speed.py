@@ -61,6 +61,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 100 + 1))
 
 import rclpy  # noqa: E402
+from baseline_tree import extract  # noqa: E402  (bench/: the script's directory)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -95,26 +96,6 @@ class Build:
 
 #: The node's own files: ``--baseline-rev`` takes these folders from the baseline revision.
 NODE_DIRS = ("nodes", "recording")
-
-
-def extract(rev: str, nodes_rev: str | None, into: Path) -> Path:
-    """``src/preterm_lung_sim/preterm_lung_sim`` at ``rev`` (with :data:`NODE_DIRS` at
-    ``nodes_rev``)."""
-    pkg = "src/preterm_lung_sim/preterm_lung_sim"
-    into.mkdir(parents=True)
-    archive = subprocess.run(["git", "-C", str(REPO), "archive", rev, pkg], check=True,
-                             capture_output=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(into), "--strip-components=2"], input=archive,
-                   check=True)
-    if nodes_rev is not None:
-        for folder in NODE_DIRS:
-            for f in (into / "preterm_lung_sim" / folder).glob("*.py"):
-                f.unlink()
-            archive = subprocess.run(["git", "-C", str(REPO), "archive", nodes_rev,
-                                      f"{pkg}/{folder}"], check=True, capture_output=True).stdout
-            subprocess.run(["tar", "-x", "-C", str(into), "--strip-components=2"],
-                           input=archive, check=True)
-    return into
 
 
 INSTALLED = Build("installed")
@@ -382,10 +363,11 @@ def main() -> None:
     if args.baseline_rev or args.baseline_tree:
         scratch = Path(tempfile.mkdtemp(prefix="node_speed_builds_"))
         try:
-            baseline = (extract(args.baseline_tree, None, scratch / "baseline")
+            baseline = (extract(args.baseline_tree, scratch / "baseline")
                         if args.baseline_tree else
-                        extract(args.current_rev, args.baseline_rev, scratch / "baseline"))
-            builds = [Build("current", extract(args.current_rev, None, scratch / "current")),
+                        extract(args.current_rev, scratch / "baseline", folders=NODE_DIRS,
+                                folders_rev=args.baseline_rev))
+            builds = [Build("current", extract(args.current_rev, scratch / "current")),
                       Build("baseline", baseline)]
         except subprocess.CalledProcessError as exc:
             ap.error(f"git archive failed: {exc.stderr.decode(errors='replace').strip()}")

@@ -41,8 +41,10 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # ros_arm_speed
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # ros_arm_speed, baseline_tree
 PACKAGE_PARENT = REPO / "src" / "preterm_lung_sim"  # holds the preterm_lung_sim package
+
+from baseline_tree import extract, python_env  # noqa: E402
 
 
 def run_trial(args: argparse.Namespace) -> dict[str, object]:
@@ -98,21 +100,9 @@ def run_trial(args: argparse.Namespace) -> dict[str, object]:
     return out
 
 
-def extract(rev: str, into: Path) -> Path:
-    """The package and config/ at ``rev`` under ``into`` (config_dir() finds it there)."""
-    into.mkdir(parents=True)
-    for path, strip in (("src/preterm_lung_sim/preterm_lung_sim", 2), ("config", 0)):
-        archive = subprocess.run(["git", "-C", str(REPO), "archive", rev, path], check=True,
-                                 capture_output=True).stdout
-        subprocess.run(["tar", "-x", "-C", str(into), f"--strip-components={strip}"],
-                       input=archive, check=True)
-    return into
-
-
 def child(package_parent: Path, args: argparse.Namespace) -> dict[str, object]:
     """One trial in a child process importing the package under ``package_parent``."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(package_parent), env.get("PYTHONPATH", "")])
+    env = python_env(package_parent)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child",
            "--patients", str(args.patients), "--hours", str(args.hours),
            "--workers", str(args.workers), "--arms", args.arms,
@@ -130,7 +120,7 @@ def compare(args: argparse.Namespace) -> dict[str, object]:
     names = [a.strip() for a in args.arms.split(",") if a.strip()]
     runs: dict[str, list[dict[str, object]]] = {"baseline": [], "current": []}
     with tempfile.TemporaryDirectory() as tmp:
-        builds = {"baseline": extract(args.baseline_rev, Path(tmp) / "baseline"),
+        builds = {"baseline": extract(args.baseline_rev, Path(tmp) / "baseline", config=True),
                   "current": PACKAGE_PARENT}
         for r in range(args.rounds):
             order = ("baseline", "current") if r % 2 == 0 else ("current", "baseline")
