@@ -505,11 +505,14 @@ def test_cli_errors_are_one_line(args: list[str], words: str,
 
 # ------------------------------------------------------------------ Foxglove
 def test_shipped_foxglove_layout_is_generated_and_names_real_fields() -> None:
-    from preterm_lung_sim.monitor.foxglove_relay import LAYOUT_PATH, patient_layout
+    from preterm_lung_sim.monitor.foxglove_relay import LAYOUT_PATH, patient_layout, shipped_layouts
     from preterm_lung_sim.recording.definitions import message_text
 
+    assert LAYOUT_PATH in shipped_layouts()
+    for path_, text in shipped_layouts().items():
+        assert (REPO / path_).read_text() == text, f"regenerate {path_} with patient_layout()"
     shipped = (REPO / LAYOUT_PATH).read_text()
-    assert shipped == patient_layout(), f"regenerate {LAYOUT_PATH} with patient_layout()"
+    assert shipped == patient_layout()
     fields = {t.recorded_name: message_text(t.msg_type) for t in c.TOPICS}  # the contract's
     paths = [p["value"] for p in _walk_paths(json.loads(shipped))]
     assert len(paths) >= 8
@@ -518,6 +521,75 @@ def test_shipped_foxglove_layout_is_generated_and_names_real_fields() -> None:
         assert f" {field}" in fields[topic], path
     assert {p.split(".", 1)[0] for p in paths} == {"/state", "/breath", "/device_breath"}
     assert '"/bed2/device_breath.tidal_volume_ml"' in patient_layout("/bed2")
+
+
+def _classic_layout_faults(layout: dict[str, Any], namespace: str = "/") -> list[str]:
+    """What keeps a layout from loading as the classic Studio JSON (Foxglove's *Import from
+    file*, Lichtblick): every leaf of the binary split tree a ``configById`` panel and back,
+    every Plot path on a contract topic, a ``playbackConfig``, titles without empty units."""
+    faults: list[str] = []
+    for key in ("configById", "layout", "globalVariables", "userNodes"):
+        if key not in layout:
+            faults.append(f"no {key}")
+    playback = layout.get("playbackConfig")
+    if not isinstance(playback, dict) or "speed" not in playback:
+        faults.append("no playbackConfig.speed")
+    config_by_id = layout.get("configById", {})
+    leaves: list[str] = []
+
+    def walk(node: Any) -> None:
+        if isinstance(node, str):
+            leaves.append(node)
+        elif isinstance(node, dict) and {"first", "second", "direction"} <= node.keys():
+            if node["direction"] not in ("row", "column"):
+                faults.append(f"direction {node['direction']}")
+            walk(node["first"])
+            walk(node["second"])
+        else:
+            faults.append(f"not a split node or panel id: {str(node)[:60]}")
+
+    walk(layout.get("layout"))
+    if not leaves:
+        faults.append("no panels in layout")
+    faults += [f"{leaf} not in configById" for leaf in leaves if leaf not in config_by_id]
+    faults += [f"{pid} not in layout" for pid in config_by_id if pid not in leaves]
+    topics = {v.resolve(namespace, t.name) for t in c.TOPICS}  # the contract's, in the bed
+    for pid, config in config_by_id.items():
+        if "!" not in pid:
+            faults.append(f"panel id {pid} is not Type!name")
+        titles = {config.get(k) for k in ("foxglovePanelTitle", "lichtblickPanelTitle")}
+        if len(titles) != 1 or None in titles or "()" in str(titles):
+            faults.append(f"{pid} titles {titles}")
+        if pid.startswith("Plot!"):
+            if config.get("legendDisplay") != "floating":
+                faults.append(f"{pid} legend {config.get('legendDisplay')}")
+            for series in config.get("paths", []):
+                if series["value"].split(".", 1)[0] not in topics:
+                    faults.append(f"{pid} path {series['value']} not on a contract topic")
+    return faults
+
+
+def test_shipped_foxglove_layouts_are_classic_studio_layouts() -> None:
+    from preterm_lung_sim.monitor import foxglove_relay as fr
+
+    for path_, text in fr.shipped_layouts().items():
+        assert _classic_layout_faults(json.loads(text)) == [], path_
+    bed = json.loads(fr.patient_layout("/bed2"))
+    assert _classic_layout_faults(bed, "/bed2") == []
+    assert _classic_layout_faults(bed) != []  # not the default bed's topics
+    assert {s["value"].split(".")[0] for s in _walk_paths(bed)} == {
+        "/bed2/state", "/bed2/breath", "/bed2/device_breath"}
+    # the whole-run layout has no following window (Lichtblick: stuck on a bag), the live one 15 s
+    widths = {path_: {cfg.get("followingViewWidth")
+                      for cfg in json.loads(text)["configById"].values() if cfg.get("isSynced")}
+              for path_, text in fr.shipped_layouts().items()}
+    assert widths == {fr.LAYOUT_PATH: {None}, fr.LIVE_LAYOUT_PATH: {v.WINDOW_S}}
+    # the previous shipped file (foxglove-sdk's layout model) is refused
+    sdk_format = {"version": 1, "content": {"type": "split", "direction": "row", "items": [
+        {"proportion": 1, "content": {"type": "panel", "panelType": "Plot", "title": "F_rec,EI ()",
+                                      "config": {"paths": [{"value": "/breath.f_rec_ei"}]}}}]}}
+    assert {"no configById", "no layout", "no playbackConfig.speed"} <= set(
+        _classic_layout_faults(sdk_format))
 
 
 def _walk_paths(node: Any) -> Iterator[dict[str, Any]]:

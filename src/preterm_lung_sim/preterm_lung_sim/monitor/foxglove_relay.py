@@ -77,61 +77,90 @@ class FoxgloveRelay:
         self.server.stop()
 
 
-#: The shipped layout (Foxglove: Layout -> Import from file): this function's output.
+#: The shipped layouts (Foxglove: Layout -> Import from file; Lichtblick: the same), each
+#: this module's :func:`patient_layout` output: the waveforms over the whole run (bags and
+#: live), and over the last :data:`~.view.WINDOW_S` s of a live connection.
 LAYOUT_PATH = "config/foxglove/patient_layout.json"
+LIVE_LAYOUT_PATH = "config/foxglove/patient_layout_live.json"
+#: Classic Studio panel-title keys: the Foxglove app's and Lichtblick's (both written).
+TITLE_KEYS = ("foxglovePanelTitle", "lichtblickPanelTitle")
 
 
-def patient_layout(namespace: str = "/") -> str:
-    """A Foxglove layout of one bed, built with the SDK's own layout model (JSON text).
+def patient_layout(namespace: str = "/", follow_s: float | None = None) -> str:
+    """A Foxglove / Lichtblick layout of one bed (JSON text, the classic Studio format).
 
-    Left, the waveforms of ``state`` over the last 15 s of simulated time (header
-    stamps): P_ao / P_A / P_pl, flow, volume; right, the per-breath trends of
-    ``breath`` over the run (EELV and V_T, F_rec,EI, applied CPAP), what the device
-    measures (``device_breath``: V_T, PEEP, leak; empty unless a sensor node publishes
-    it) and the last breath.  Topic names are the contract's.
+    The format the Foxglove app exports and imports (*Layout -> Import from file*) and
+    Lichtblick reads: ``configById`` (panel id ``Type!name`` -> panel config),
+    ``layout`` (binary split tree of those ids), ``globalVariables``, ``userNodes``,
+    ``playbackConfig``.  Left, the waveforms of ``state`` (header stamps): P_ao / P_A /
+    P_pl, flow, volume; right, the per-breath trends of ``breath`` over the run (EELV
+    and V_T, F_rec,EI, applied CPAP), what the device measures (``device_breath``: V_T,
+    PEEP, leak; empty unless a sensor node publishes it) and the last breath.  Topic
+    names are the contract's.  ``follow_s``: the waveforms show the last ``follow_s``
+    s (the plots' following view width) instead of the whole run; Lichtblick v1.19
+    moves that window only while new data extend the time range (a live connection),
+    not while a bag plays, whose range is fixed.
     """
-    import foxglove.layouts as fl
-
     state, breath, device = (resolve(namespace, c.topic(name).name)
                              for name in ("state", "breath", "device_breath"))
+    config_by_id: dict[str, dict[str, Any]] = {}
 
-    def series(topic: str, field: str, label: str) -> Any:
-        return fl.PlotSeries(value=f"{topic}.{field}", label=label, enabled=True,
-                             timestamp_method="headerStamp")
+    def series(topic: str, field: str, label: str) -> dict[str, Any]:
+        return {"value": f"{topic}.{field}", "label": label, "enabled": True,
+                "timestampMethod": "headerStamp"}
 
-    def plot(title: str, paths: list[Any], window_s: float | None) -> Any:
-        config = fl.PlotConfig(paths=paths, show_legend=True, legend_display="top",
-                               show_x_axis_labels=True, show_y_axis_labels=True,
-                               x_axis_val="timestamp", is_synced=window_s is not None)
-        if window_s is not None:
-            config.following_view_width = window_s
-        return fl.PlotPanel(title=title, config=config)
+    def titled(title: str) -> dict[str, str]:
+        return dict.fromkeys(TITLE_KEYS, title)
+
+    def plot(key: str, title: str, paths: list[dict[str, Any]], wave: bool) -> str:
+        config: dict[str, Any] = {
+            **titled(title), "paths": paths, "showLegend": True, "legendDisplay": "floating",
+            "showPlotValuesInLegend": False, "showXAxisLabels": True, "showYAxisLabels": True,
+            "xAxisVal": "timestamp", "isSynced": wave}
+        if wave and follow_s is not None:
+            config["followingViewWidth"] = follow_s
+        config_by_id[f"Plot!{key}"] = config
+        return f"Plot!{key}"
 
     def label(field: str, names: dict[str, str]) -> str:
-        return f"{names[field]} ({unit_of(field)})"
+        unit = unit_of(field)
+        return f"{names[field]} ({unit})" if unit else names[field]
 
-    waves = [plot("Pressures (cmH2O)", [series(state, f, WAVE_LABELS[f]) for f in
-                                        ("p_ao_cmh2o", "p_a_cmh2o", "p_pl_cmh2o")], WINDOW_S),
-             plot(label("flow_ml_s", WAVE_LABELS), [series(state, "flow_ml_s", "Flow")],
-                  WINDOW_S),
-             plot(label("volume_ml", WAVE_LABELS), [series(state, "volume_ml", "Volume")],
-                  WINDOW_S)]
-    trends = [plot("EELV and V_T (ml)", [series(breath, "eelv_ml", "EELV"),
-                                         series(breath, "tidal_volume_ml", "V_T")], None),
-              plot(label("f_rec_ei", NUMERIC_LABELS), [series(breath, "f_rec_ei", "F_rec,EI")],
-                   None),
-              plot("CPAP applied (cmH2O)", [series(breath, "p_ao_cmh2o", "CPAP")], None),
-              plot("Measured by the device", [
+    waves = [plot("pressures", "Pressures (cmH2O)", [series(state, f, WAVE_LABELS[f]) for f in
+                                                     ("p_ao_cmh2o", "p_a_cmh2o", "p_pl_cmh2o")],
+                  True),
+             plot("flow", label("flow_ml_s", WAVE_LABELS), [series(state, "flow_ml_s", "Flow")],
+                  True),
+             plot("volume", label("volume_ml", WAVE_LABELS),
+                  [series(state, "volume_ml", "Volume")], True)]
+    trends = [plot("eelv_vt", "EELV and V_T (ml)", [series(breath, "eelv_ml", "EELV"),
+                                                   series(breath, "tidal_volume_ml", "V_T")],
+                   False),
+              plot("f_rec_ei", label("f_rec_ei", NUMERIC_LABELS),
+                   [series(breath, "f_rec_ei", "F_rec,EI")], False),
+              plot("cpap", "CPAP applied (cmH2O)", [series(breath, "p_ao_cmh2o", "CPAP")], False),
+              plot("device", "Measured by the device", [
                   series(device, f, f"{DEVICE_LABELS[f]} ({unit_of(f)})")
-                  for f in ("tidal_volume_ml", "peep_cmh2o", "leak_l_min")], None),
-              fl.RawMessagesPanel(title="Last breath",
-                                  config=fl.RawMessagesConfig(topic_path=breath))]
+                  for f in ("tidal_volume_ml", "peep_cmh2o", "leak_l_min")], False)]
+    config_by_id["RawMessages!last_breath"] = {
+        **titled("Last breath"), "topicPath": breath, "diffEnabled": False,
+        "diffMethod": "custom", "diffTopicPath": "", "showFullMessageForDiff": False}
+    trends.append("RawMessages!last_breath")
 
-    def column(panels: list[Any]) -> Any:
-        return fl.SplitContainer(direction="column",
-                                 items=[fl.SplitItem(content=p) for p in panels])
+    def split(direction: str, ids: list[Any]) -> Any:
+        """Equal shares of ``ids`` as a binary tree: first = 1/n, second = the rest."""
+        if len(ids) == 1:
+            return ids[0]
+        return {"direction": direction, "first": ids[0], "second": split(direction, ids[1:]),
+                "splitPercentage": round(100.0 / len(ids), 3)}
 
-    layout = fl.Layout(content=fl.SplitContainer(direction="row", items=[
-        fl.SplitItem(proportion=3, content=column(waves)),
-        fl.SplitItem(proportion=2, content=column(trends))]))
-    return json.dumps(json.loads(layout.to_json()), indent=2) + "\n"
+    layout = {"configById": config_by_id, "globalVariables": {}, "userNodes": {},
+              "playbackConfig": {"speed": 1.0},
+              "layout": {"direction": "row", "first": split("column", waves),
+                         "second": split("column", trends), "splitPercentage": 60.0}}
+    return json.dumps(layout, indent=2) + "\n"
+
+
+def shipped_layouts() -> dict[str, str]:
+    """The shipped layout files (repository paths) and their content."""
+    return {LAYOUT_PATH: patient_layout(), LIVE_LAYOUT_PATH: patient_layout(follow_s=WINDOW_S)}
