@@ -145,13 +145,13 @@ def _check(args: argparse.Namespace) -> None:
         raise bad("--start-timeout-s", args.start_timeout_s, "(0, 3600]")
     if not 0.0 < args.max_wall_s:
         raise bad("--max-wall-s", args.max_wall_s, "(0, inf)")
-    for option, value, hi in (("--cpap-rise-time-s", args.cpap_rise_time_s, 3600.0),
-                              ("--command-delay-s", args.command_delay_s, 3600.0),
-                              ("--sensor-noise", args.sensor_noise, 1.0)):
-        if not 0.0 <= value <= hi:
-            raise bad(option, value, f"[0, {hi:g}]")
-    if not 0 <= args.noise_seed < 2**31:
-        raise bad("--noise-seed", args.noise_seed, "[0, 2^31)")
+    from preterm_lung_sim.trial.device_node import DEVICE_PARAM_BY_NAME
+
+    for name, value in (("cpap_rise_time_s", args.cpap_rise_time_s),
+                        ("command_delay_s", args.command_delay_s),
+                        ("sensor_noise", args.sensor_noise), ("noise_seed", args.noise_seed)):
+        if not DEVICE_PARAM_BY_NAME[name].range.contains(value):  # the device node's range
+            raise bad("--" + name.replace("_", "-"), value, DEVICE_PARAM_BY_NAME[name].allowed())
     if args.max_horizon_h is not None and not 0.0 < args.max_horizon_h <= 1000.0:
         raise bad("--max-horizon-h", args.max_horizon_h, "(0, 1000]")
     if args.label is not None and not re.match(r"^[A-Za-z0-9_.-]{1,64}$", args.label):

@@ -24,12 +24,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from preterm_lung_sim.interface.contract import CPAP_LEVEL, TRIGGER_FREC
+
 from .protocol import (
     CPAP_MAX_CMH2O,
     CPAP_MIN_CMH2O,
     OBSERVATION_MODES,
     Policy,
     PolicyParameterError,
+    parameter,
 )
 
 
@@ -45,7 +48,7 @@ class NonePolicy(Policy):
 class FixedPolicy(Policy):
     """``cpap_pressure_cmh2o`` from the end of the first breath on (one command)."""
 
-    PARAMETERS = {"cpap_pressure_cmh2o": (5.0, CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, False)}
+    PARAMETERS = {"cpap_pressure_cmh2o": parameter(CPAP_LEVEL)}
     OBSERVATIONS = OBSERVATION_MODES
 
     def start(self) -> None:
@@ -61,8 +64,8 @@ class FixedPolicy(Policy):
 class ThresholdPolicy(Policy):
     """The paper's rule: ``cpap_pressure_cmh2o`` once F_rec,EI < ``trigger_frec`` (then held)."""
 
-    PARAMETERS = {"trigger_frec": (0.9, 0.0, 1.0, True),
-                  "cpap_pressure_cmh2o": (5.0, CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, False)}
+    PARAMETERS = {"trigger_frec": parameter(TRIGGER_FREC),
+                  "cpap_pressure_cmh2o": parameter(CPAP_LEVEL)}
 
     def start(self) -> None:
         self.sent = False
@@ -166,7 +169,7 @@ class VtDropPolicy(Policy):
         "fraction": (0.85, 0.0, 1.0, True),
         "baseline_breaths": (60.0, 1.0, 10_000.0, False),
         "window_breaths": (30.0, 1.0, 10_000.0, False),
-        "cpap_pressure_cmh2o": (5.0, CPAP_MIN_CMH2O, CPAP_MAX_CMH2O, False),
+        "cpap_pressure_cmh2o": parameter(CPAP_LEVEL),
     }
     OBSERVATIONS = OBSERVATION_MODES
 

@@ -31,9 +31,11 @@ Classes are named ``package.module:Class`` (or a reference: ``none``,
 ``fixed``, ``threshold``, ``pi``) and built by :func:`load_controller` with
 validated parameters: every problem is one :class:`PolicyParameterError` line.
 
-Parameter ranges: ``(default, low, high, low_open)`` tuples checked by
-:func:`check_range` (model/ranges.py did not exist when this was written;
-switch to its ``Range`` when it lands).
+Parameter ranges: ``(default, low, high, low_open)`` tuples, checked by
+:func:`check_range` with the model's one range type
+(:class:`~preterm_lung_sim.model.ranges.Range`); a quantity the contract already
+declares takes its spec's range (:func:`parameter`: the threshold policy's
+``trigger_frec`` and ``cpap_pressure_cmh2o`` are the cpap_controller node's).
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import yaml
 
+from preterm_lung_sim.interface.contract import ParamSpec
 from preterm_lung_sim.model.patient import COMMAND_RANGES
 from preterm_lung_sim.model.ranges import ParameterError, Range
 
@@ -58,6 +61,12 @@ OBSERVATION_MODES = ("truth", "device")
 
 class PolicyParameterError(ValueError):
     """A controller that cannot be loaded or a parameter outside its range (one line)."""
+
+
+def parameter(spec: ParamSpec, default: float | None = None,
+              ) -> tuple[float, float, float, bool]:
+    """A ``PARAMETERS`` entry from the contract's spec of the same quantity (one range)."""
+    return (spec.default if default is None else default, spec.low, spec.high, spec.low_open)
 
 
 def check_range(name: str, value: Any, lo: float, hi: float, open_lo: bool = False) -> float:

@@ -272,6 +272,12 @@ DECISION_EVERY_BREATHS = ParamSpec(
     "breath_ack) only after every N-th breath (breath_index % N = N - 1); give the "
     "controller the same N", 1, 1000, start_only=True)
 
+#: An infant's seed (device noise and leak episodes; the same in every arm of a trial):
+#: the policy node's and the trial sensor node's ``seed``, the trial device's
+#: ``noise_seed`` and ``preterm-lung trial --noise-seed``.
+INFANT_SEED = ParamSpec("seed", "integer", 0, "the infant's seed (device noise, leak)",
+                        0, 2**31 - 1, start_only=True)
+
 
 def is_decision_breath(breath_index: int, every: int) -> bool:
     """The controller decides on this breath: ``breath_index % every == every - 1``."""
@@ -330,12 +336,14 @@ PATIENT_PARAMETERS: tuple[ParamSpec, ...] = (
 PATIENT_PARAM_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PATIENT_PARAMETERS}
 
 CONTROLLER_NODE_NAME = "cpap_controller"
-CONTROLLER_PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec("trigger_frec", "double", 0.9,
-              "apply CPAP the first time F_rec,EI falls below this", 0.0, 1.0, low_open=True),
-    ParamSpec("cpap_pressure_cmh2o", "double", 5.0, "the CPAP level applied (cmH2O)",
-              CPAP_PRESSURE.low, CPAP_PRESSURE.high),
-)
+#: The paper's rule, one spec for the cpap_controller node and the threshold policy
+#: (``control.policies``): the trigger level and the CPAP it applies.
+TRIGGER_FREC = ParamSpec("trigger_frec", "double", 0.9,
+                         "apply CPAP the first time F_rec,EI falls below this", 0.0, 1.0,
+                         low_open=True)
+CPAP_LEVEL = ParamSpec("cpap_pressure_cmh2o", "double", 5.0, "the CPAP level applied (cmH2O)",
+                       CPAP_PRESSURE.low, CPAP_PRESSURE.high)
+CONTROLLER_PARAMETERS: tuple[ParamSpec, ...] = (TRIGGER_FREC, CPAP_LEVEL)
 
 #: Parameters every rclpy node has (``ros2 param dump`` writes them); accepted, not ours.
 STANDARD_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})

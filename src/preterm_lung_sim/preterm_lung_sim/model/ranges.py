@@ -52,9 +52,13 @@ class Range:
         return cls(kind="choice", choices=tuple(choices))
 
     def interval(self) -> str:
-        """``[0, 30]``, ``(0, 600]``: the numbers allowed, without the unit."""
-        return (f"{'(' if self.low_open else '['}{self.low:g}, "
-                f"{self.high:g}{')' if self.high_open else ']'}")
+        """``[0, 30]``, ``(0, 600]``: the numbers allowed, without the unit (an integer
+        range's ends in full: ``[0, 2147483647]``)."""
+        def end(x: float) -> str:
+            return str(int(x)) if self.kind == "int" and math.isfinite(x) else f"{x:g}"
+
+        return (f"{'(' if self.low_open else '['}{end(self.low)}, "
+                f"{end(self.high)}{')' if self.high_open else ']'}")
 
     def describe(self) -> str:
         """The allowed values as text: ``[0, 30] cmH2O``, ``one of a, b``, ``true or false``."""

@@ -35,6 +35,7 @@ from preterm_lung_sim.control.protocol import (
     load_controller,
     observations_of,
 )
+from preterm_lung_sim.interface.contract import INFANT_SEED
 from preterm_lung_sim.model.breath_loop import METRIC_NAMES
 from preterm_lung_sim.sensors import DEVICE_FIELDS
 
@@ -57,10 +58,8 @@ class PolicyNode(LockstepController):
         if not isinstance(params, str):
             raise PolicyParameterError(f"parameter 'policy_params' = {params!r}: must be text "
                                        "('name=value,...')")
-        seed = declare_given(self, "seed", 0, "the infant's seed (passed in the context)")
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
-            raise PolicyParameterError(f"parameter 'seed' = {seed!r}: must be an integer in "
-                                       "[0, 2^31)")
+        seed = INFANT_SEED.check(declare_given(self, INFANT_SEED.name, INFANT_SEED.default,
+                                               INFANT_SEED.description, INFANT_SEED.allowed()))
         self.controller = load_controller(spec, params)
         if self.observation not in observations_of(self.controller):
             raise PolicyParameterError(f"policy {spec!r} reads only "

@@ -26,6 +26,7 @@ Resolution is one breath (the patient publishes per breath in trials).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from typing import Any
@@ -35,6 +36,8 @@ from rclpy.node import Node
 from std_msgs.msg import Float64, UInt32
 
 from preterm_lung_msgs.msg import BreathMetrics
+from preterm_lung_sim.interface.contract import INFANT_SEED, ParamSpec
+from preterm_lung_sim.model.ranges import ParameterError
 from preterm_lung_sim.nodes import _qos
 from preterm_lung_sim.nodes._startup import declare_given
 from preterm_lung_sim.nodes.lockstep import run_controller
@@ -44,16 +47,19 @@ NOISY_FIELDS = ("tidal_volume_ml", "eelv_ml", "eilv_ml", "pip_cmh2o", "c_l_ml_cm
                 "c_w_ml_cmh2o", "c_rs_ml_cmh2o", "r_rs_min_cmh2o_s_l", "r_rs_max_cmh2o_s_l",
                 "minute_ventilation_ml_min", "rate_br_min")
 SNAP_CMH2O = 0.01
-PARAMETERS: dict[str, tuple[float, float, float]] = {  # default, low, high
-    "cpap_rise_time_s": (0.0, 0.0, 3600.0),
-    "command_delay_s": (0.0, 0.0, 3600.0),
-    "sensor_noise": (0.0, 0.0, 1.0),
-    "noise_seed": (0.0, 0.0, 2.0**31),
-}
-
-
-class DeviceParameterError(ValueError):
-    """A device parameter outside its range."""
+#: The device's parameters (one range each: ``preterm-lung trial``'s --cpap-rise-time-s,
+#: --command-delay-s, --sensor-noise and --noise-seed check the same specs).
+DEVICE_PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("cpap_rise_time_s", "double", 0.0,
+              "first-order CPAP rise time constant (simulated s, updated per breath)",
+              0.0, 3600.0),
+    ParamSpec("command_delay_s", "double", 0.0,
+              "commands reach the patient this many simulated s later", 0.0, 3600.0),
+    ParamSpec("sensor_noise", "double", 0.0,
+              "relative Gaussian noise on the breath metrics the controller sees", 0.0, 1.0),
+    dataclasses.replace(INFANT_SEED, name="noise_seed", description="seed of the sensor noise"),
+)
+DEVICE_PARAM_BY_NAME = {p.name: p for p in DEVICE_PARAMETERS}
 
 
 class TrialDevice(Node):
@@ -61,14 +67,10 @@ class TrialDevice(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("trial_device", **kwargs)
-        self.cfg: dict[str, float] = {}
-        for name, (default, lo, hi) in PARAMETERS.items():
-            value = declare_given(self, name, default, name, f"[{lo:g}, {hi:g}]")
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value) or not lo <= value <= hi:
-                raise DeviceParameterError(f"parameter '{name}' = {value!r} is outside the "
-                                           f"allowed range [{lo:g}, {hi:g}]")
-            self.cfg[name] = float(value)
+        self.cfg: dict[str, float] = {
+            p.name: float(p.check(declare_given(self, p.name, p.default, p.description,
+                                                p.allowed())))
+            for p in DEVICE_PARAMETERS}  # ParameterError, one line
         self.rng = np.random.default_rng(int(self.cfg["noise_seed"]))
         self.queue: list[tuple[float, str, float]] = []  # (due time, topic, value)
         self.target_cpap: float | None = None
@@ -152,7 +154,7 @@ class TrialDevice(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point (started by the trial: ``python -m preterm_lung_sim.trial.device_node``)."""
-    return run_controller(TrialDevice, args, "trial_device", (DeviceParameterError,))
+    return run_controller(TrialDevice, args, "trial_device", (ParameterError,))
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import numpy as np
 from rclpy.node import Node
 
 from preterm_lung_msgs.msg import BreathWaveform, DeviceBreath
-from preterm_lung_sim.interface.contract import BREATH_QOS, WAVEFORM_QOS
+from preterm_lung_sim.interface.contract import BREATH_QOS, INFANT_SEED, WAVEFORM_QOS
 from preterm_lung_sim.model.params import ParameterError
 from preterm_lung_sim.nodes import _qos
 from preterm_lung_sim.nodes._startup import declare_given
@@ -35,9 +35,8 @@ class SensorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        seed = declare_given(self, "seed", 0, "the infant's seed", "[0, 2^31)")
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
-            raise ParameterError(f"parameter 'seed' = {seed!r}: must be an integer in [0, 2^31)")
+        seed = INFANT_SEED.check(declare_given(self, INFANT_SEED.name, INFANT_SEED.default,
+                                               INFANT_SEED.description, INFANT_SEED.allowed()))
         given = {p.name: declare_given(self, p.name, p.default, p.description, p.allowed())
                  for p in SENSOR_PARAMETERS}
         config = SensorConfig.make(given)  # ParameterError, one line
