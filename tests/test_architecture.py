@@ -3,9 +3,11 @@
 * The floors (``.importlinter``, run by ``make gate``): the repository keeps
   them, and an import that runs back up a floor breaks the gate.
 * The one loop: nothing but :class:`preterm_lung_sim.runner.engine.Engine`
-  builds a :class:`~preterm_lung_sim.model.patient.Patient` or moves one
-  through time (``advance``, ``run_breaths``, ``run``), outside the model's
-  own file.
+  builds a :class:`~preterm_lung_sim.model.patient.Patient` (by its name, an alias
+  or ``module.Patient``) or moves one through time (``advance``, ``run_breaths``),
+  outside the model's own file.
+* Imports at module top, unless a written reason applies; a function-level import
+  of a library that importing the module loads anyway has none.
 * Each package's errors live in its own errors module: no command module
   imports ``CliError`` from ``cli.main``.
 """
@@ -51,18 +53,30 @@ def test_an_import_back_up_a_floor_breaks_the_gate(tmp_path: Path) -> None:
         in " ".join(out.stdout.split())
 
 
-def _patient_calls(path: Path) -> list[str]:
-    """``Patient(...)`` and ``x.advance(...)`` / ``x.run_breaths(...)`` calls in a module."""
+def _patient_calls(path: Path, root: Path = PACKAGE) -> list[str]:
+    """``Patient(...)`` (or an alias, or ``module.Patient(...)``) and ``x.advance(...)`` /
+    ``x.run_breaths(...)`` calls in a module."""
     found = []
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    tree = ast.parse(path.read_text(), str(path))
+    names = {"Patient"} | {a.asname for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
+                           for a in n.names if a.name == "Patient" and a.asname}
+    for node in ast.walk(tree):
         if not isinstance(node, ast.Call):
             continue
         func = node.func
-        if isinstance(func, ast.Name) and func.id == "Patient":
-            found.append(f"{path.relative_to(PACKAGE)}:{node.lineno} Patient(...)")
+        if (isinstance(func, ast.Name) and func.id in names) or (
+                isinstance(func, ast.Attribute) and func.attr == "Patient"):
+            found.append(f"{path.relative_to(root)}:{node.lineno} Patient(...)")
         elif isinstance(func, ast.Attribute) and func.attr in TIME_METHODS:
-            found.append(f"{path.relative_to(PACKAGE)}:{node.lineno} .{func.attr}(...)")
+            found.append(f"{path.relative_to(root)}:{node.lineno} .{func.attr}(...)")
     return found
+
+
+def test_the_patient_scan_sees_aliases(tmp_path: Path) -> None:
+    module = tmp_path / "probe.py"
+    module.write_text("from .model.patient import Patient as P\nfrom .model import patient"
+                      "\n\nP(None)\npatient.Patient(None)\n")
+    assert [c.split(" ")[1] for c in _patient_calls(module, tmp_path)] == ["Patient(...)"] * 2
 
 
 def test_only_the_engine_moves_a_patient_through_time() -> None:
@@ -130,3 +144,83 @@ def test_imports_sit_at_module_top_unless_a_reason_is_written() -> None:
             if not guarded and top not in LAZY_LIBRARIES:
                 offenders.append(f"{rel}:{line} ({top})")
     assert offenders == []
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+
+
+def _top_level_imports(name: str) -> tuple[set[str], set[str]]:
+    """(package modules, external top-level packages) imported when ``name`` is imported:
+    module-level statements only (also in ``try``/``if``), not under TYPE_CHECKING."""
+    path = MODULES[name]
+    here = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+    internal: set[str] = set()
+    external: set[str] = set()
+
+    def visit(body: list[ast.stmt]) -> None:
+        for node in body:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) or (
+                    isinstance(node, ast.If) and isinstance(node.test, ast.Name)
+                    and node.test.id == "TYPE_CHECKING"):
+                continue
+            names: list[str] = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = ".".join(here[:len(here) - node.level + 1] + [node.module or ""]) \
+                    if node.level else (node.module or "")
+                base = base.rstrip(".")
+                names = [base] + [f"{base}.{a.name}" for a in node.names]
+            for full in names:
+                if full.split(".")[0] != PACKAGE.name:
+                    external.add(full.split(".")[0])
+                    continue
+                parts = full.split(".")
+                internal.update(".".join(parts[:i]) for i in range(1, len(parts) + 1))
+            for field in ("body", "orelse", "handlers", "finalbody"):
+                sub = getattr(node, field, None)
+                if isinstance(sub, list) and sub and isinstance(sub[0], ast.AST):
+                    visit(sub)  # type: ignore[arg-type]
+
+    visit(ast.parse(path.read_text()).body)
+    return {m for m in internal if m in MODULES}, external
+
+
+def _loaded_by_import(name: str) -> set[str]:
+    """The external packages importing module ``name`` loads (through the package)."""
+    parts = name.split(".")
+    todo = [".".join(parts[:i]) for i in range(1, len(parts) + 1)]
+    seen: set[str] = set()
+    external: set[str] = set()
+    while todo:
+        module = todo.pop()
+        if module in seen or module not in MODULES:
+            continue
+        seen.add(module)
+        internal, ext = _top_level_imports(module)
+        external |= ext
+        todo += internal
+    return external
+
+
+def test_no_function_level_import_of_a_library_the_module_loads_anyway() -> None:
+    """A lazy import saves start-up time only if importing the module does not load that
+    library already (e.g. rclpy inside a function of a module whose imports pull it in)."""
+    offenders = []
+    for name, path in sorted(MODULES.items()):
+        lazy = {top for _, top, guarded in _function_imports(path)
+                if not guarded and top not in (".", PACKAGE.name)}
+        if lazy and not path.relative_to(PACKAGE).as_posix().startswith("cli/"):
+            loaded = _loaded_by_import(name)
+            offenders += [f"{path.relative_to(PACKAGE)} ({top})" for top in lazy & loaded]
+    assert offenders == []
+
+
+def test_the_lazy_import_scan_sees_what_a_module_loads() -> None:
+    assert "rclpy" in _loaded_by_import("preterm_lung_sim.trial.bed")  # via nodes._qos
+    assert "rclpy" not in _loaded_by_import("preterm_lung_sim.model.patient")

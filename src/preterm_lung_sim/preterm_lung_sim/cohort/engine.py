@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from distributed import Client, KilledWorker, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 from tqdm import tqdm
 
@@ -123,8 +124,6 @@ def _worker_warmup(dask_worker: Any) -> float:
 def open_client(scheduler: str | None = None, n_workers: int | None = None,
                 dashboard: bool = False) -> Iterator[Any]:
     """A Client on ``scheduler`` or on a new local cluster (127.0.0.1 only)."""
-    from distributed import Client, LocalCluster
-
     if scheduler:
         try:
             client = Client(scheduler, timeout="10s")
@@ -269,8 +268,6 @@ def submit_all(client: Any, batches: Iterator[Any], spec: Any, out: Path,
     that kills its worker again is a row of status ``error`` saying so
     (``batch.lost_rows``), never a lost row.
     """
-    from distributed import KilledWorker, as_completed
-
     names = spec.parameter_names
     queue = batches
     limit = max(2, IN_FLIGHT_PER_THREAD * threads)

@@ -17,6 +17,7 @@ import warnings
 from typing import Any
 
 import numpy as np
+from scipy.stats import qmc
 
 from .spec import CohortSpec
 
@@ -38,8 +39,6 @@ def unit_design(spec: CohortSpec) -> np.ndarray:
             unit = saltelli.sample(salib_problem(spec), spec.saltelli_base_samples,
                                    calc_second_order=False, scramble=True, seed=spec.seed)
     else:
-        from scipy.stats import qmc
-
         if spec.sampler == "sobol":
             engine: qmc.QMCEngine = qmc.Sobol(d, scramble=True, seed=spec.seed)
         else:

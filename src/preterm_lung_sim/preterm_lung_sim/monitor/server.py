@@ -32,7 +32,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
-from websockets.asyncio.server import ServerConnection, serve
+from websockets.asyncio.server import ServerConnection, broadcast, serve
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
@@ -273,8 +273,6 @@ class MonitorServer:
 
     # ------------------------------------------------------------- broadcast
     async def _broadcast(self, stop: asyncio.Event) -> None:
-        from websockets.asyncio.server import broadcast
-
         period = 1.0 / FRAME_HZ
         next_t = time.monotonic()
         while not stop.is_set():

@@ -16,7 +16,8 @@ import rclpy
 import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from preterm_lung_sim.interface import contract as c
@@ -43,8 +44,6 @@ def probe_standard_parameters(name: str) -> None:
     multi-line complaint logged before the project's one-line message.
     """
     # no parameter services, no rosout: nothing of the probe stays in the graph
-    from rclpy.parameter import Parameter
-
     probe = rclpy.create_node(name, start_parameter_services=False, enable_rosout=False,
                               parameter_overrides=[Parameter("start_type_description_service",
                                                              value=False)])
@@ -154,8 +153,6 @@ def spin_in_thread(executor: Any, node: Any, stopped: Callable[[], bool],
                    slice_s: float = 0.1) -> threading.Thread:
     """Serve ``node``'s callbacks (subscriptions, services, parameters) in a daemon thread
     while the main thread simulates; a failing callback is logged and serving goes on."""
-    from rclpy.executors import ExternalShutdownException
-
     def spin() -> None:
         while not stopped() and node.context.ok():
             try:

@@ -39,6 +39,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+
+from preterm_lung_msgs.msg import BreathMetrics
 from preterm_lung_sim.interface.scenario import load_scenario
 from preterm_lung_sim.nodes import _qos
 from preterm_lung_sim.runner.engine import run_scenario
@@ -100,8 +105,6 @@ class Progress:
 
 def domain_in_use(domain: int, seconds: float = 0.7) -> bool:
     """True if a patient or a controller is already visible on ``domain``."""
-    import rclpy
-
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     try:
@@ -133,12 +136,6 @@ class Monitor:
     """A subscriber node in the demo process: breath + diagnostics."""
 
     def __init__(self, domain: int) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-
-        from preterm_lung_msgs.msg import BreathMetrics
-
         self.progress = Progress()
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
@@ -178,8 +175,6 @@ class Monitor:
                     self.progress.diag = {kv.key: kv.value for kv in status.values}
 
     def close(self) -> None:
-        import rclpy
-
         self._stop.set()
         self.thread.join(timeout=2.0)
         self.node.destroy_node()

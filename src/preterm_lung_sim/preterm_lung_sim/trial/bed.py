@@ -49,7 +49,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import rclpy
+import rclpy.signals
 import yaml
+from rclpy.executors import SingleThreadedExecutor
 
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.nodes import _qos
@@ -185,9 +188,7 @@ class Monitor:
     """The trial's view of one bed's domain: /diagnostics, the graph, ``pause``."""
 
     def __init__(self, domain_id: int, name: str = "trial_monitor") -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import SetBool
 
 

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from preterm_lung_sim.cohort.summary import paired_comparison
 from preterm_lung_sim.cohort.survival import Z95, kaplan_meier
@@ -114,8 +115,6 @@ def paired(ref: pd.DataFrame, arm: pd.DataFrame, horizon_s: float) -> dict[str, 
     ratio = b["observed_s"].to_numpy(float)[both] / a["observed_s"].to_numpy(float)[both]
     out["ttf_ratio_geomean"] = out["ttf_ratio_ci"] = None
     if len(ratio) >= 2:
-        from scipy import stats
-
         logs = np.log(ratio)
         m, s = float(np.mean(logs)), float(np.std(logs, ddof=1))
         q = float(stats.t.ppf(0.975, len(logs) - 1)) * s / math.sqrt(len(logs))

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 
 from preterm_lung_sim.cohort import engine, results
 from preterm_lung_sim.cohort.sampling import design
@@ -100,8 +101,6 @@ ROW_COLUMNS: dict[str, str] = {
 
 
 def _types() -> dict[str, Any]:
-    import pyarrow as pa
-
     ints = {"patient_id", "sample_index", "seed", "breaths", "command_changes"}
     text = {"arm", "observation", "status", "message", "worker"}
     bools = {"failed", "censored"}
