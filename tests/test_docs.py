@@ -91,3 +91,14 @@ def test_readme_fits_one_screen_and_links_every_page() -> None:
     linked = {(REPO / t.partition("#")[0]).resolve() for t in links(REPO / "README.md")}
     missing = [p.name for p in PAGES[1:] if p.resolve() not in linked]
     assert not missing, f"README.md does not link {missing}"
+
+
+def test_engine_page_quotes_lines_that_exist() -> None:
+    """docs/engine.md leads to the exact line that applies a CPAP command: each
+    "`path.py`: `code`" it quotes is in that file (a rename breaks this test)."""
+    text = (REPO / "docs" / "engine.md").read_text()
+    quotes = re.findall(r"`([\w/]+\.py)`: `([^`]+)`", text)
+    assert len(quotes) >= 2
+    package = REPO / "src" / "preterm_lung_sim" / "preterm_lung_sim"
+    for path, code in quotes:
+        assert code in (package / path).read_text(), (path, code)
