@@ -209,6 +209,32 @@ def worker_threads(client: Any) -> int:
     return max(1, sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()))
 
 
+def start_output(spec: Any, out: Path) -> tuple[RunStats, set[int]]:
+    """Prepare ``out`` for ``spec`` (new, or a resume of the same spec) and count the rows
+    already there: the run's stats so far and the row ids done."""
+    results.prepare_output(out, spec)
+    done = results.done_ids(out)
+    return RunStats(out=out, total_rows=spec.n_rows,
+                    done_before=len(done & set(range(spec.n_rows)))), done
+
+
+@contextlib.contextmanager
+def warm_client(client: Any = None, scheduler: str | None = None,
+                n_workers: int | None = None, dashboard: bool = False) -> Iterator[Any]:
+    """``client``, or one opened on ``scheduler`` / a local cluster, with every worker
+    loading the compiled model (:class:`WarmUp`); CohortError if they cannot."""
+    owned = client is None
+    ctx: Any = (open_client(scheduler, n_workers, dashboard) if owned
+                else contextlib.nullcontext(client))
+    with ctx as cl:
+        try:
+            cl.register_plugin(WarmUp(ignore_sigint=owned))
+        except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on a worker
+            raise CohortError(f"the Dask workers cannot load the model ({type(exc).__name__}: "
+                              f"{exc}); every worker needs the project installed") from None
+        yield cl
+
+
 def run_cohort(spec: CohortSpec, out: str | Path, *, client: Any = None,
                scheduler: str | None = None, n_workers: int | None = None,
                dashboard: bool = False, batch_size: int | None = None,
@@ -221,23 +247,12 @@ def run_cohort(spec: CohortSpec, out: str | Path, *, client: Any = None,
     ``on_batch`` is called after each part file is written.
     """
     out = Path(out)
-    results.prepare_output(out, spec)
-    done = results.done_ids(out)
-    stats = RunStats(out=out, total_rows=spec.n_rows,
-                     done_before=len(done & set(range(spec.n_rows))))
+    stats, done = start_output(spec, out)
     remaining = spec.n_rows - stats.done_before
     if remaining == 0:
         return stats
     start = time.perf_counter()
-    owned = client is None
-    ctx: Any = (open_client(scheduler, n_workers, dashboard) if owned
-                else contextlib.nullcontext(client))
-    with ctx as cl:
-        try:
-            cl.register_plugin(WarmUp(ignore_sigint=owned))
-        except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on a worker
-            raise CohortError(f"the Dask workers cannot load the model ({type(exc).__name__}: "
-                                 f"{exc}); every worker needs the project installed") from None
+    with warm_client(client, scheduler, n_workers, dashboard) as cl:
         threads = worker_threads(cl)
         stats.workers = threads
         size = batch_size or spec.batch_size or auto_batch_size(remaining, threads)

@@ -16,7 +16,9 @@ from .summary import summarise
 MAX_SCATTER_POINTS = 4000
 
 
-def _plt() -> Any:
+def pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend (files, no display), loaded when a report
+    draws (the reports of cohorts and trials)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -27,7 +29,7 @@ def _plt() -> Any:
 
 def plot_survival(summary: dict[str, Any], path: Path) -> Path:
     """Kaplan-Meier curves of every arm, horizon marked."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for name, arm in summary["arms"].items():
         t = np.asarray(arm["survival"]["t_hours"] + [arm["horizon_hours"]])
@@ -49,7 +51,7 @@ def plot_survival(summary: dict[str, Any], path: Path) -> Path:
 
 def plot_ttf_histogram(rows: pd.DataFrame, spec: CohortSpec, path: Path) -> Path:
     """Histogram of TTF (failed patients) per arm."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     failed = rows[(rows["status"] == "ok") & rows["failed"]]
     if len(failed):
@@ -71,7 +73,7 @@ def plot_ttf_histogram(rows: pd.DataFrame, spec: CohortSpec, path: Path) -> Path
 
 def plot_scatter(rows: pd.DataFrame, spec: CohortSpec, path: Path) -> Path:
     """TTF against each sampled parameter (censored patients at the horizon, hollow)."""
-    plt = _plt()
+    plt = pyplot()
     names = spec.parameter_names
     cols = min(3, len(names))
     nrows = math.ceil(len(names) / cols)
@@ -108,7 +110,7 @@ def plot_sobol(summary: dict[str, Any], path: Path) -> Path | None:
     arms = {k: v for k, v in summary.get("sobol", {}).items() if "parameters" in v}
     if not arms:
         return None
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(arms), figsize=(6.5 * len(arms), 0.6 * len(
         next(iter(arms.values()))["parameters"]) + 1.8), squeeze=False)
     for ax, (name, entry) in zip(axes[0], arms.items(), strict=True):

@@ -25,7 +25,6 @@ Row ids: ``patient_id = arm index x patients + sample index``.  Infant seed:
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
@@ -40,10 +39,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pyarrow as pa
 
-from preterm_lung_sim.cohort import engine, results
+from preterm_lung_sim.cohort import engine
 from preterm_lung_sim.cohort.sampling import design
 from preterm_lung_sim.cohort.spec import CohortSpec
 from preterm_lung_sim.cohort.worker import one_line
@@ -62,13 +60,11 @@ from preterm_lung_sim.model.scenarios import TABLE5
 from preterm_lung_sim.sensors import SensorConfig
 
 from .bed import PACKAGE, Bed, BedConfig, ControllerSpec, package_executable
-from .score import cpap_trace
-from .suite import TrialScenario
+from .score import cpap_summary
+from .suite import NO_TRIGGER, TrialScenario
 from .suite_run import score_result
 
-TRIGGER_OFF = {"interventions.cpap_trigger_f_rec": 0.0}
 STATUSES = ("ok", "invalid", "solver_error", "controller_error", "fault", "error")
-HIGH_CPAP_CMH2O = 8.0
 
 #: Result columns besides the sampled parameters (name -> meaning); the Parquet schema.
 ROW_COLUMNS: dict[str, str] = {
@@ -329,16 +325,13 @@ class PopBatch:
 
 def pressure_endpoints(cpap: list[tuple[float, float]], initial: float, span_s: float,
                        ) -> dict[str, float]:
-    """CPAP trace endpoints over [0, span_s] (trial.score's piecewise-constant trace)."""
-    times, values = cpap_trace(cpap, initial, span_s)
-    widths, levels = np.diff(times), values[:-1]
-    integral = float(np.sum(widths * levels))
-    on = np.flatnonzero(levels > 0.0)
-    return {"cpap_start_s": float(times[on[0]]) if on.size else math.nan,
+    """CPAP trace endpoints over [0, span_s] (trial.score's summary of the trace)."""
+    onset, integral, highest, above = cpap_summary(cpap, initial, span_s)
+    return {"cpap_start_s": math.nan if onset is None else onset,
             "cpap_mean_cmh2o": integral / span_s if span_s > 0 else float(initial),
-            "cpap_max_cmh2o": float(np.max(levels)) if levels.size else float(initial),
+            "cpap_max_cmh2o": highest,
             "pressure_time_product_cmh2o_h": integral / 3600.0,
-            "time_above_8_cmh2o_s": float(np.sum(widths[levels > HIGH_CPAP_CMH2O + 1e-12]))}
+            "time_above_8_cmh2o_s": above}
 
 
 def run_infant(arm: ArmSpec, controller: Any, params: PatientParams, horizon_s: float,
@@ -389,7 +382,7 @@ def run_population_batch(batch: PopBatch) -> dict[str, list[Any]]:
         start, cpu = time.perf_counter(), time.process_time()
         sampled = dict(zip(batch.parameter_names, values, strict=True))
         try:
-            params = params_from_mapping({**sampled, **TRIGGER_OFF}, batch.base)
+            params = params_from_mapping({**sampled, **NO_TRIGGER}, batch.base)
         except ParameterError as exc:
             row = _blank_row(arm.observation, batch.horizon_s, "invalid", one_line(exc))
         else:
@@ -468,23 +461,12 @@ def run_population(spec: PopulationSpec, out: str | Path, *, client: Any = None,
     out = Path(out)
     if any(a.ros for a in spec.arms) and spec.beds is None:
         raise ParameterError("ROS arms need bed settings (PopulationSpec.beds)")
-    results.prepare_output(out, spec)  # type: ignore[arg-type]  # duck-typed spec
-    done = results.done_ids(out)
-    stats = engine.RunStats(out=out, total_rows=spec.n_rows,
-                            done_before=len(done & set(range(spec.n_rows))))
+    stats, done = engine.start_output(spec, out)  # a duck-typed spec
     remaining = spec.n_rows - stats.done_before
     if remaining == 0:
         return stats
     start = time.perf_counter()
-    owned = client is None
-    ctx: Any = (engine.open_client(scheduler, n_workers) if owned
-                else contextlib.nullcontext(client))
-    with ctx as cl:
-        try:
-            cl.register_plugin(engine.WarmUp(ignore_sigint=owned))
-        except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on a worker
-            raise ParameterError(f"the Dask workers cannot load the model ({type(exc).__name__}: "
-                                 f"{exc}); every worker needs the project installed") from None
+    with engine.warm_client(client, scheduler, n_workers) as cl:
         threads = engine.worker_threads(cl)
         stats.workers = threads
         size = batch_size or engine.auto_batch_size(remaining, threads)

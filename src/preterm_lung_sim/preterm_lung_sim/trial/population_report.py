@@ -22,20 +22,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from preterm_lung_sim.cohort.report import pyplot
+
 from . import endpoints
 
 
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _survival(summary: dict[str, Any], path: Path) -> None:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     horizon = summary["horizon_h"]
     for name, arm in summary["arms"].items():
@@ -72,7 +65,7 @@ def _pairs(rows: pd.DataFrame, arms: list[str], ref: str
 
 
 def _paired(rows: pd.DataFrame, arms: list[str], ref: str, horizon_s: float, path: Path) -> None:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 5))
     for a, r, b in _pairs(rows, arms, ref):
         x = np.minimum(r["observed_s"].to_numpy(float), horizon_s) / 3600.0
@@ -92,7 +85,7 @@ def _paired(rows: pd.DataFrame, arms: list[str], ref: str, horizon_s: float, pat
 
 def _cost_gain(rows: pd.DataFrame, arms: list[str], ref: str, horizon_s: float,
                path: Path) -> None:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     for a, r, b in _pairs(rows, arms, ref):
         gain = (np.minimum(b["observed_s"].to_numpy(float), horizon_s)

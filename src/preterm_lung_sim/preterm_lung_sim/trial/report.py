@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from preterm_lung_sim.cohort.report import pyplot
+
 SCORE_ROWS: tuple[tuple[str, str, str], ...] = (
     ("status", "status", ""),
     ("ttf_h", "TTF (h)", "{:.3f}"),
@@ -70,11 +72,7 @@ def _fmt(value: Any, fmt: str) -> str:
 
 
 def _plot_scenario(name: str, by_label: dict[str, Any], user: str, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
     for label, s in by_label.items():
         if s is None or len(s["t_h"]) == 0:
@@ -99,11 +97,7 @@ def _plot_scenario(name: str, by_label: dict[str, Any], user: str, path: Path) -
 
 
 def _plot_overview(scorecard: dict[str, Any], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     rows = scorecard["scenarios"]
     labels = list(rows[0]["results"]) if rows else []
     fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(rows) * max(1, len(labels)) / 2), 4))

@@ -124,6 +124,18 @@ def cpap_trace(commands: list[tuple[float, float]], initial_cmh2o: float,
     return np.array(times), np.array(values)
 
 
+def cpap_summary(cmds: list[tuple[float, float]], initial: float, span_s: float,
+                 ) -> tuple[float | None, float, float, float]:
+    """The CPAP trace over [0, span_s]: (onset s or None, integral cmH2O s, highest level,
+    time above :data:`HIGH_CPAP_CMH2O`, s) -- the scorecard's and the population trial's."""
+    times, values = cpap_trace(cmds, initial, span_s)
+    widths, levels = np.diff(times), values[:-1]
+    on = np.flatnonzero(levels > 0.0)
+    return (float(times[on[0]]) if on.size else None, float(np.sum(widths * levels)),
+            float(np.max(levels)) if levels.size else float(initial),
+            float(np.sum(widths[levels > HIGH_CPAP_CMH2O + 1e-12])))
+
+
 def _round(x: float | None, digits: int = 6) -> float | None:
     if x is None or not math.isfinite(x):
         return None
@@ -148,13 +160,7 @@ def score_bed(data: BedData, horizon_s: float, trigger_frec: float,
     if ttf is None and reached_horizon:
         span = horizon_s
     cpap_cmds = data.commands.get("/cpap_pressure", [])
-    times, values = cpap_trace(cpap_cmds, initial_cpap_pressure_cmh2o, span)
-    widths = np.diff(times)
-    levels = values[:-1]
-    integral = float(np.sum(widths * levels))
-    above = float(np.sum(widths[levels > HIGH_CPAP_CMH2O + 1e-12]))
-    on = np.flatnonzero(levels > 0.0)
-    onset = float(times[on[0]]) if on.size else None
+    onset, integral, highest, above = cpap_summary(cpap_cmds, initial_cpap_pressure_cmh2o, span)
     frec_onset = None
     if onset is not None:
         before = np.flatnonzero(t_end <= onset + EPS_S)
@@ -197,8 +203,7 @@ def score_bed(data: BedData, horizon_s: float, trigger_frec: float,
         "cpap_onset_s": _round(onset, 3),
         "f_rec_ei_at_onset": _round(frec_onset, 5),
         "cpap_mean_cmh2o": _round(integral / span if span > 0 else 0.0, 4),
-        "cpap_max_cmh2o": _round(float(np.max(levels)) if levels.size
-                                 else initial_cpap_pressure_cmh2o, 4),
+        "cpap_max_cmh2o": _round(highest, 4),
         "pressure_time_product_cmh2o_h": _round(integral / 3600.0, 4),
         "time_above_8_cmh2o_s": _round(above, 3),
         "baseline_minute_ventilation_ml_min": _round(baseline, 2),
