@@ -171,7 +171,7 @@ def test_controller_that_never_starts(ros_env: dict[str, str], tmp_path: Path) -
     run, card = trial(ros_env, tmp_path / "hang", [
         "--controller", f"{sys.executable} -c 'import time; time.sleep(600)'", "--label", "hang",
         "--suite", "smoke", "--scenarios", SCENARIO,
-        "--max-horizon-h", "0.02", "--references", "none", "--start-timeout-s", "8"], 192)
+        "--max-horizon-h", "0.02", "--references", "none", "--start-timeout-s", "15"], 192)
     assert run.returncode == 0, run.stderr
     res = results(card)
     assert res["hang"]["status"] == "fault"
