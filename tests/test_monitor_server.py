@@ -28,7 +28,13 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from preterm_lung_sim.interface import contract as c
 from preterm_lung_sim.monitor import view as v
-from preterm_lung_sim.monitor.server import INPUT_RATE_PER_S, MAX_MESSAGE_BYTES, Log, MonitorServer
+from preterm_lung_sim.monitor.server import (
+    CLOSE_TIMEOUT_S,
+    INPUT_RATE_PER_S,
+    MAX_MESSAGE_BYTES,
+    Log,
+    MonitorServer,
+)
 
 TOKEN = "test-token-123"
 RANGES = {"cpap": c.topic("cpap_pressure").value_range, "larynx":
@@ -333,6 +339,19 @@ def test_page_and_assets_are_served_with_a_strict_policy(srv: ServerThread) -> N
         with pytest.raises(urllib.error.HTTPError) as err:
             urllib.request.urlopen(srv.url + path)
         assert err.value.code == 404
+
+
+def test_a_client_that_keeps_its_socket_does_not_hold_the_exit() -> None:
+    """A client holding a connection after a response (here the 404's, as a browser's
+    keep-alive does) delays the server's stop by at most CLOSE_TIMEOUT_S (was 10 s)."""
+    s = ServerThread()
+    with pytest.raises(urllib.error.HTTPError) as err:
+        urllib.request.urlopen(s.url + "/nothing")
+    t0 = time.monotonic()
+    s.close()
+    assert not s.thread.is_alive()
+    assert time.monotonic() - t0 < CLOSE_TIMEOUT_S + 2.0
+    err.value.close()
 
 
 def test_other_origin_and_other_host_are_refused(srv: ServerThread) -> None:

@@ -43,6 +43,9 @@ MAX_SAMPLES_PER_WALL_S = 2000      # per bed: beyond, a frame is thinned (every 
 MAX_MESSAGE_BYTES = 16 * 1024
 INPUT_RATE_PER_S = 20.0            # messages per connection per wall second (burst: 2x)
 WRITE_BUFFER_LIMIT = 4 * 1024 * 1024
+#: wall seconds a closing connection may take (a client that keeps its socket after a
+#: response, a browser's keep-alive, would otherwise hold the monitor's exit 10 s)
+CLOSE_TIMEOUT_S = 1.0
 CONTROL_ACTIONS = ("cpap", "larynx", "pause", "resume", "reset")
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
           ".css": "text/css; charset=utf-8", ".svg": "image/svg+xml", ".png": "image/png"}
@@ -310,7 +313,8 @@ class MonitorServer:
         """Serve until ``stop`` is set; ``ready(url)`` once listening."""
         async with serve(self.handler, self.host, self.port,
                          process_request=self.process_request, max_size=MAX_MESSAGE_BYTES,
-                         max_queue=16, server_header=None, compression=None) as server:
+                         max_queue=16, server_header=None, compression=None,
+                         close_timeout=CLOSE_TIMEOUT_S) as server:
             sock = next(iter(server.sockets))
             self.port = int(sock.getsockname()[1])
             self._names(self.port)
