@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -35,7 +35,6 @@ rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from preterm_lung_msgs.msg import BreathMetrics, RespiratoryState  # noqa: E402
-from preterm_lung_sim.interface import contract  # noqa: E402
 from preterm_lung_sim.model import breath_loop as bl  # noqa: E402
 from preterm_lung_sim.model.params import load_params  # noqa: E402
 from preterm_lung_sim.model.patient import SAMPLE_COLUMNS, Patient  # noqa: E402
@@ -74,11 +73,7 @@ def node_run(ros_env: dict[str, str], tmp_path_factory: pytest.TempPathFactory
             "-p", "start_paused:=true"], log=log)
         client = RosClient("agreement_client")
         try:
-            # the contract's stream QoS with a deeper reader history (the subscriber's own
-            # choice, as the monitor's): under load this process can stall for tens of ms
-            # at 1,000 samples per wall second, and the test asks for every sample
-            states = client.subscribe("state", RespiratoryState, _qos.profile(
-                replace(contract.STREAM_QOS, depth=5000)))
+            states = client.subscribe("state", RespiratoryState, _qos.STREAM_QOS)
             breaths = client.subscribe("breath", BreathMetrics, _qos.BREATH_QOS)
             diag = client.subscribe("/diagnostics", DiagnosticArray, _qos.DIAGNOSTICS_QOS)
             client.wait_for(lambda: len(diag) > 0, START_TIMEOUT, "patient diagnostics", proc)
